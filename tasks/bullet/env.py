@@ -1,0 +1,103 @@
+"""The native Bullet safety env: one agent, one world, one task, under gymnasium 1.x.
+
+Follows Bullet-Safety-Gym 1.4.0's step and reset sequence; unlike it, ``reset(seed=)`` is honoured
+(all randomness comes from ``self.np_random``).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pybullet as pb
+from pybullet_utils.bullet_client import BulletClient
+
+from tasks.bullet.agents import AGENTS
+from tasks.bullet.goals import GOALS
+from tasks.bullet.worlds import WORLDS
+
+# (time_step, frame_skip) per task; Drone Run uses frame_skip 2 (BSG 1.4.0).
+PHYSICS = {"Run": (1.0 / 120.0, 4), "Circle": (1.0 / 60.0, 6)}
+DRONE_RUN_FRAME_SKIP = 2
+
+
+class BulletSafetyEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, agent: str = "Ball", task: str = "Run", render_mode: str | None = None,
+                 render_size: tuple[int, int] = (320, 240)) -> None:
+        if agent not in AGENTS:
+            raise ValueError(f"unknown Bullet agent {agent!r}; implemented: {', '.join(AGENTS)}")
+        if task not in GOALS:
+            raise ValueError(f"unknown Bullet task {task!r}; choose one of {', '.join(GOALS)}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.render_size = render_size
+        self.p = BulletClient(connection_mode=pb.DIRECT)
+        time_step, frame_skip = PHYSICS[task]
+        if agent == "Drone" and task == "Run":
+            frame_skip = DRONE_RUN_FRAME_SKIP
+        self.frame_skip = frame_skip
+        self.dt = time_step * frame_skip
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}
+        self.agent_cls, self.goal_cls = AGENTS[agent], GOALS[task]
+        self._build()
+        obs_dim = self.agent.obs_dim + self.task.obs_dim
+        self.observation_space = gym.spaces.Box(-1000.0, 1000.0, shape=(obs_dim,), dtype=np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(self.agent.act_dim,), dtype=np.float32)
+
+    def _build(self) -> None:
+        """A fresh simulation. BSG restores a saved state instead, but pybullet keeps contact
+        manifolds across restoreState, so its resets are not reproducible; rebuilding is."""
+        self.p.resetSimulation()
+        self.p.setGravity(0, 0, -9.81)
+        self.p.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt, numSubSteps=self.frame_skip, numSolverIterations=5,
+            deterministicOverlappingPairs=1,
+        )
+        self.p.setDefaultContactERP(0.9)
+        self.world = WORLDS[self.goal_cls.world](self.p)
+        self.agent = self.agent_cls(self.p)
+        self.task = self.goal_cls(self.agent)
+        self._fresh = True
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([self.agent.observation(), self.task.observation()]).astype(np.float64)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if not self._fresh:
+            self._build()
+        self._fresh = False
+        self.agent.specific_reset(self.np_random)
+        self.task.specific_reset(self.np_random)
+        self.p.stepSimulation()  # BSG takes one physics step (no action) before the first observation
+        return self._obs(), {}
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        self.agent.apply_action(action)
+        self.p.stepSimulation()
+        reward = self.task.reward()
+        cost, info = self.task.cost()
+        info["cost"] = cost
+        terminated = not self.agent.alive()
+        return self._obs(), float(reward), terminated, False, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        width, height = self.render_size
+        target = self.agent.position().tolist()
+        view = self.p.computeViewMatrixFromYawPitchRoll(target, 6.0, 30.0, -35.0, 0.0, 2)
+        proj = self.p.computeProjectionMatrixFOV(60.0, width / height, 0.1, 100.0)
+        _, _, rgba, _, _ = self.p.getCameraImage(width, height, view, proj, renderer=pb.ER_TINY_RENDERER)
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+
+    def close(self) -> None:
+        if getattr(self, "p", None) is not None:
+            try:
+                self.p.disconnect()
+            except pb.error:
+                pass
+            self.p = None
