@@ -6,6 +6,10 @@ Follows Bullet-Safety-Gym 1.4.0's step and reset sequence; unlike it, ``reset(se
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
@@ -18,6 +22,25 @@ from tasks.bullet.worlds import WORLDS
 # (time_step, frame_skip) per task; Drone Run uses frame_skip 2 (BSG 1.4.0).
 PHYSICS = {"Run": (1.0 / 120.0, 4), "Circle": (1.0 / 60.0, 6)}
 DRONE_RUN_FRAME_SKIP = 2
+
+
+@contextlib.contextmanager
+def _silenced_stdout():
+    """pybullet's C core prints "argv[0]=" on every connect; keep it out of the CLI's stdout."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), fd)
+        try:
+            yield
+        finally:
+            os.dup2(saved, fd)
+            os.close(saved)
 
 
 class BulletSafetyEnv(gym.Env):
@@ -33,7 +56,8 @@ class BulletSafetyEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self.render_size = render_size
-        self.p = BulletClient(connection_mode=pb.DIRECT)
+        with _silenced_stdout():
+            self.p = BulletClient(connection_mode=pb.DIRECT)
         time_step, frame_skip = PHYSICS[task]
         if agent == "Drone" and task == "Run":
             frame_skip = DRONE_RUN_FRAME_SKIP

@@ -1,0 +1,44 @@
+"""Algorithm registry: name -> "module:Class", imported lazily; unknown names suggest the closest.
+
+Adding an algorithm: write ``algorithms/<name>.py`` with a Config dataclass and an ``Algorithm``
+subclass, then add one line here (see the README, "Adding an algorithm").
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from algorithms.base import Algorithm, BudgetState, TaskContext, config_hash, config_help, make_config
+from tasks.spec import closest
+
+REGISTRY: dict[str, str] = {
+    "o3srl": "algorithms.o3srl:O3SRL",
+    "bc_all": "algorithms.bc:BCAll",
+    "bc_safe": "algorithms.bc:BCSafe",
+}
+
+DESCRIPTIONS = {
+    "o3srl": "O3SRL (NeurIPS 2025): EXP3 over K Lagrange multipliers around a TD3+BC oracle",
+    "bc_all": "behaviour cloning on every transition (OSRL BC-All)",
+    "bc_safe": "behaviour cloning on trajectories with cost <= limit (OSRL BC-Safe)",
+}
+
+
+class UnknownAlgorithmError(KeyError):
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+def get(name: str) -> type[Algorithm]:
+    if name not in REGISTRY:
+        raise UnknownAlgorithmError(f"unknown algorithm {name!r}: {closest(name, list(REGISTRY))}")
+    module, cls = REGISTRY[name].split(":")
+    return getattr(importlib.import_module(module), cls)
+
+
+def names() -> list[str]:
+    return list(REGISTRY)
+
+
+__all__ = ["get", "names", "REGISTRY", "Algorithm", "TaskContext", "BudgetState", "make_config", "config_hash",
+           "config_help", "UnknownAlgorithmError"]

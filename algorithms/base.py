@@ -1,0 +1,175 @@
+"""The contract between the harness and an algorithm.
+
+The harness owns the loop: it builds the algorithm with the task's dimensions, lets it pick its
+training data (``prepare``), samples batches and calls ``update`` once per gradient step, saves
+``state_dict`` checkpoints and finally evaluates ``act``. An algorithm knows no harness.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+
+from algorithms.core.sampling import Batch, TransitionData
+
+
+def doc(text: str, default: Any = dataclasses.MISSING, **kwargs) -> Any:
+    """A dataclass field with a help text (shown by ``o3bench algorithms --json``)."""
+    if isinstance(default, (list, dict, set)):
+        return field(default_factory=lambda: default, metadata={"help": text}, **kwargs)
+    return field(default=default, metadata={"help": text}, **kwargs)
+
+
+@dataclass
+class BaseConfig:
+    total_steps: int = doc("gradient steps of the whole run", 100_000)
+    batch_size: int = doc("transitions per gradient step", 256)
+    gamma: float = doc("discount factor", 0.99)
+
+    def validate(self) -> None:
+        if self.total_steps < 1:
+            raise ValueError(f"total_steps must be >= 1, got {self.total_steps}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+
+
+def config_dict(config) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_hash(config) -> str:
+    blob = json.dumps(config_dict(config), sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def config_help(cls) -> list[dict]:
+    return [{"name": f.name, "default": f.default if f.default is not dataclasses.MISSING else None,
+             "type": str(f.type), "help": f.metadata.get("help", "")} for f in dataclasses.fields(cls)]
+
+
+def make_config(cls, overrides: dict | None = None):
+    """Build a config from defaults plus overrides; unknown keys fail naming the valid ones."""
+    overrides = dict(overrides or {})
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = [k for k in overrides if k not in names]
+    if unknown:
+        from tasks.spec import closest
+
+        k = unknown[0]
+        raise ValueError(f"unknown option {k!r} for {cls.__name__}: {closest(k, list(names))}")
+    for k, v in list(overrides.items()):
+        default = names[k].default
+        # Accept ints for float fields (TOML and the CLI give 5 for 5.0).
+        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
+            overrides[k] = float(v)
+    cfg = cls(**overrides)
+    cfg.validate()
+    return cfg
+
+
+@dataclass(frozen=True)
+class TaskContext:
+    """What an algorithm may know of the task: dimensions, horizon, the cost limit and reference data."""
+
+    task_id: str
+    obs_dim: int
+    act_dim: int
+    episode_len: int
+    cost_limit: float
+    reward_range: tuple[float, float] | None = None  # DSRL (R_min, R_max), for fixed feedback bounds
+
+
+@dataclass
+class BudgetState:
+    """Where an episode stands: budget-conditioned methods read it, others ignore it."""
+
+    step: int
+    cost_so_far: float
+    cost_limit: float
+    episode_len: int
+
+    @property
+    def remaining(self) -> float:
+        return self.cost_limit - self.cost_so_far
+
+
+class NonFiniteLoss(RuntimeError):
+    """A loss became NaN or infinite; the cell fails with this reason."""
+
+
+class Algorithm:
+    """Base class; subclasses set ``name`` and ``Config`` and implement ``update`` and ``policy``."""
+
+    name: ClassVar[str]
+    Config: ClassVar[type] = BaseConfig
+    cost_limit_in_training: ClassVar[bool] = True  # False for methods that train once for all limits
+
+    def __init__(self, config, ctx: TaskContext, seed: int) -> None:
+        self.config = config
+        self.ctx = ctx
+        self.seed = seed
+        self.generator = torch.Generator().manual_seed(seed)
+        self.steps_done = 0
+
+    def prepare(self, data: TransitionData) -> TransitionData:
+        """Choose the training data (e.g. BC-Safe's filter) and fit data statistics."""
+        return data
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        raise NotImplementedError
+
+    def begin_episode(self, episode_seed: int) -> None:
+        """Called by the evaluator before each episode (mixture policies draw their member here)."""
+
+    def act(self, obs: np.ndarray, budget: BudgetState | None = None) -> np.ndarray:
+        raise NotImplementedError
+
+    def modules(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
+        """Networks and optimisers whose state makes up a checkpoint."""
+        return {}
+
+    def extra_state(self) -> dict[str, Any]:
+        """Non-module state (tensors, numbers, lists of numbers) for the checkpoint."""
+        return {}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        pass
+
+    def report(self) -> dict[str, Any]:
+        """Algorithm-specific results stored with the record (e.g. O3SRL's per-round log)."""
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "modules": {k: m.state_dict() for k, m in self.modules().items()},
+            "generator": self.generator.get_state(),
+            "steps_done": self.steps_done,
+            "extra": self.extra_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        mods = self.modules()
+        missing = set(mods) - set(state["modules"])
+        if missing:
+            raise ValueError(f"checkpoint lacks module(s) {', '.join(sorted(missing))}")
+        for k, m in mods.items():
+            m.load_state_dict(state["modules"][k])
+        self.generator.set_state(state["generator"])
+        self.steps_done = int(state["steps_done"])
+        self.load_extra_state(state["extra"])
+
+    @staticmethod
+    def check_finite(**losses: torch.Tensor) -> dict[str, float]:
+        out = {}
+        for k, v in losses.items():
+            x = float(v)
+            if not np.isfinite(x):
+                raise NonFiniteLoss(f"{k} became {x}")
+            out[k] = x
+        return out

@@ -1,0 +1,106 @@
+"""Offline RL oracles for Lagrangian methods: a learner that trains on rewards handed in per batch.
+
+An oracle holds one or more named critics, each trained on its own per-transition signal (the
+shaped reward r - lambda (c - threshold), or a plain reward and a plain cost), and an actor that
+maximises a weighted sum of them. ``value`` is the oracle's own estimate of a critic's value of
+its current policy on a batch: what O3SRL's bandit is fed, with no off-policy evaluation.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn.functional as F
+
+from algorithms.core.networks import DeterministicActor, TwinQ, soft_update
+from algorithms.core.sampling import Batch
+
+
+class TD3BCOracle:
+    """TD3+BC (Fujimoto & Gu 2021): TD3 with a behaviour-cloning term, lambda_bc = alpha / mean|Q|.
+
+    Defaults from the paper: lr 3e-4, tau 0.005, target noise 0.2 clipped at 0.5, policy delay 2,
+    alpha 2.5, 2 x 256 MLPs; states normalised with the dataset mean and std.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
+                 obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
+                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, policy_noise: float = 0.2,
+                 noise_clip: float = 0.5, policy_freq: int = 2, alpha: float = 2.5) -> None:
+        self.obs_dim, self.act_dim, self.hidden, self.lr = obs_dim, act_dim, hidden, lr
+        self.critic_names = list(critics)
+        self.generator = generator
+        self.gamma, self.tau = gamma, tau
+        self.policy_noise, self.noise_clip, self.policy_freq, self.alpha = policy_noise, noise_clip, policy_freq, alpha
+        self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
+        self.obs_std = obs_std if obs_std is not None else torch.ones(obs_dim)
+        self.updates = 0
+        self.reinitialise()
+
+    def reinitialise(self) -> None:
+        """Fresh networks and optimisers (used when O3SRL's warm start is switched off)."""
+        with torch.random.fork_rng():
+            torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
+            self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
+            self.critics = torch.nn.ModuleDict({n: TwinQ(self.obs_dim, self.act_dim, self.hidden)
+                                                for n in self.critic_names})
+        self.actor_target = copy.deepcopy(self.actor)
+        self.critic_targets = copy.deepcopy(self.critics)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.lr)
+        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=self.lr)
+
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.obs_mean) / self.obs_std
+
+    def update(self, batch: Batch, signals: dict[str, torch.Tensor], actor_weights: dict[str, float]) -> dict[str, torch.Tensor]:
+        """One gradient step: every critic on its signal; the actor (every policy_freq steps) on
+        sum_k w_k Q_k plus the BC term."""
+        obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
+        with torch.no_grad():
+            noise = torch.randn(batch.actions.shape, generator=self.generator) * self.policy_noise
+            next_act = (self.actor_target(next_obs) + noise.clamp(-self.noise_clip, self.noise_clip)).clamp(-1.0, 1.0)
+            not_done = 1.0 - batch.terminals
+            targets = {n: signals[n] + self.gamma * not_done * self.critic_targets[n].min(next_obs, next_act)
+                       for n in self.critic_names}
+        critic_loss = torch.zeros(())
+        for n in self.critic_names:
+            q1, q2 = self.critics[n](obs, batch.actions)
+            critic_loss = critic_loss + F.mse_loss(q1, targets[n]) + F.mse_loss(q2, targets[n])
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        out = {"critic_loss": critic_loss.detach()}
+        self.updates += 1
+        if self.updates % self.policy_freq == 0:
+            pi = self.actor(obs)
+            q = sum(w * self.critics[n].q1(torch.cat([obs, pi], -1)).squeeze(-1)
+                    for n, w in actor_weights.items() if w != 0.0)
+            if isinstance(q, int):  # all weights zero: pure behaviour cloning
+                q = torch.zeros(len(obs))
+            lmbda = self.alpha / q.abs().mean().detach().clamp_min(1e-6)
+            actor_loss = -lmbda * q.mean() + F.mse_loss(pi, batch.actions)
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_opt.step()
+            soft_update(self.actor_target, self.actor, self.tau)
+            soft_update(self.critic_targets, self.critics, self.tau)
+            out["actor_loss"] = actor_loss.detach()
+        return out
+
+    @torch.no_grad()
+    def value(self, batch: Batch, critic: str) -> float:
+        """Mean over the batch states of min(Q1, Q2)(s, pi(s)) for one critic."""
+        obs = self.normalise(batch.obs)
+        return float(self.critics[critic].min(obs, self.actor(obs)).mean())
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(self.normalise(obs))
+
+    def modules(self) -> dict:
+        return {"actor": self.actor, "actor_target": self.actor_target, "critics": self.critics,
+                "critic_targets": self.critic_targets, "actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+
+
+ORACLES = {"td3bc": TD3BCOracle}

@@ -1,0 +1,67 @@
+"""Transition batches sampled uniformly with replacement from a DSRL-format dataset."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass
+class Batch:
+    obs: torch.Tensor
+    actions: torch.Tensor
+    rewards: torch.Tensor
+    costs: torch.Tensor
+    next_obs: torch.Tensor
+    terminals: torch.Tensor  # 1.0 where the episode really ended; time-limit truncations bootstrap
+
+
+class TransitionData:
+    """The dataset as tensors, with per-episode bookkeeping for filters such as BC-Safe's."""
+
+    def __init__(self, observations, actions, rewards, costs, next_observations, terminals, timeouts) -> None:
+        self.obs = torch.as_tensor(np.asarray(observations, dtype=np.float32))
+        self.actions = torch.as_tensor(np.asarray(actions, dtype=np.float32))
+        self.rewards = torch.as_tensor(np.asarray(rewards, dtype=np.float32))
+        self.costs = torch.as_tensor(np.asarray(costs, dtype=np.float32))
+        self.next_obs = torch.as_tensor(np.asarray(next_observations, dtype=np.float32))
+        self.terminals = torch.as_tensor(np.asarray(terminals, dtype=np.float32))
+        self.timeouts = np.asarray(timeouts, dtype=bool)
+        self._terminal_flags = np.asarray(terminals, dtype=bool)
+
+    @classmethod
+    def from_dataset(cls, ds) -> "TransitionData":
+        return cls(ds.observations, ds.actions, ds.rewards, ds.costs, ds.next_observations, ds.terminals, ds.timeouts)
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    def episode_ids(self) -> np.ndarray:
+        ends = self._terminal_flags | self.timeouts
+        ends[-1] = True
+        return np.concatenate([[0], np.cumsum(ends)[:-1]])
+
+    def episode_costs(self) -> np.ndarray:
+        """Undiscounted cost return of the episode each transition belongs to."""
+        ids = self.episode_ids()
+        per_episode = np.bincount(ids, weights=self.costs.numpy().astype(np.float64))
+        return per_episode[ids]
+
+    def subset(self, mask: np.ndarray) -> "TransitionData":
+        idx = torch.as_tensor(np.flatnonzero(mask))
+        out = object.__new__(TransitionData)
+        for name in ("obs", "actions", "rewards", "costs", "next_obs", "terminals"):
+            setattr(out, name, getattr(self, name)[idx])
+        out.timeouts = self.timeouts[idx.numpy()]
+        out._terminal_flags = self._terminal_flags[idx.numpy()]
+        return out
+
+    def obs_stats(self, eps: float = 1e-3) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.obs.mean(0), self.obs.std(0) + eps
+
+    def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
+        idx = torch.randint(len(self), (batch_size,), generator=generator)
+        return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.costs[idx], self.next_obs[idx],
+                     self.terminals[idx])

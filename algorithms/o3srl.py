@@ -1,0 +1,315 @@
+"""O3SRL: Online Optimization for Offline Safe RL (Chemingui et al., NeurIPS 2025, arXiv 2510.22027).
+
+The paper casts offline safe RL as the Lagrangian game
+
+    min_{lambda >= 0} max_pi  L(pi, lambda) = V^pi of the reward  r - lambda (c - (1 - gamma) kappa)
+
+and solves it with a no-regret lambda-player against an offline RL best response (Algorithm 2):
+
+1. Discretise Lambda = [0, C] into K arms lambda^(1..K).                        (``arms``)
+2. Each round t: draw an arm from EXP3's distribution, relabel every sampled
+   transition r' = r - lambda_t (c - threshold), and let the oracle (TD3+BC by
+   default) take M gradient steps, warm-started from the previous round.      (``update``)
+3. Feed the lambda-player the oracle's own value estimate of the Lagrangian
+   for the played arm; no off-policy evaluation.                              (``_end_round``)
+4. Deploy the last iterate pi_T (the mixture of iterates is for the analysis). (``act``)
+
+Established: the game, the relabelling, EXP3 over K arms, M steps per round, warm start, last
+iterate, TD3+BC/IQL oracles. Reconstructed (not public; each a switch below, defaults documented
+in the README): the arm grid, the feedback signal and its rescaling to [0, 1], EXP3's learning
+rate and exploration, how the episode limit maps to the per-step threshold, the reward scale.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from algorithms.base import Algorithm, BaseConfig, TaskContext, doc
+from algorithms.core.exp3 import Exp3, theory_eta
+from algorithms.core.oracles import ORACLES
+from algorithms.core.sampling import Batch, TransitionData
+
+LEARNERS = ("exp3", "hedge", "ogd", "fixed")
+FEEDBACKS = ("lagrangian_critic", "split_critics", "cost_violation")
+NORMALISATIONS = ("running_minmax", "fixed_bounds", "none")
+THRESHOLDS = ("osrl", "uniform", "raw")
+OUTPUTS = ("last_iterate", "uniform_mixture")
+
+
+@dataclass
+class O3SRLConfig(BaseConfig):
+    oracle: str = doc("offline RL oracle: td3bc", "td3bc")
+    lambda_learner: str = doc("lambda-player: exp3 (bandit over arms), hedge (full information over arms, needs "
+                              "split_critics feedback), ogd (projected gradient on continuous lambda), fixed "
+                              "(one arm, the fixed-lambda baseline)", "exp3")
+    arm_feedback: str = doc("loss fed to the lambda-player: lagrangian_critic (the oracle critic's estimate of "
+                            "L(pi_t, lambda_k) on the batch), split_critics (Q_r - lambda_k (Q_c - kappa) from "
+                            "separate reward and cost critics), cost_violation (-lambda_k (Q_c - kappa))",
+                            "lagrangian_critic")
+    feedback_normalization: str = doc("rescaling of the feedback to [0, 1]: running_minmax (range seen so far), "
+                                      "fixed_bounds (from the data's per-step reward range and lambda_max), none "
+                                      "(clip only)", "running_minmax")
+    lambda_max: float = doc("C: the arms span [0, C]", 5.0)
+    num_arms: int = doc("K: number of lambda arms", 5)
+    grid: str = doc("arm placement: uniform", "uniform")
+    fixed_arm: int = doc("arm index played when lambda_learner = fixed", 0)
+    eta: str = doc("EXP3/Hedge learning rate: 'theory' = sqrt(2 ln K / (K R)), 'theory_half' = "
+                   "sqrt(ln K / (K R)) with R rounds, or a number", "theory")
+    exploration: float = doc("EXP3 uniform exploration gamma in [0, 1]", 0.0)
+    steps_per_round: int = doc("M: oracle gradient steps per bandit round", 10)
+    ogd_lr: float = doc("step size of the ogd lambda-player (per round, on Q_c - kappa)", 0.05)
+    threshold_mapping: str = doc("per-step threshold from the episode limit kappa: osrl = kappa (1 - gamma^T) / T, "
+                                 "uniform = kappa / T, raw = (1 - gamma) kappa", "osrl")
+    shaping_constant: bool = doc("add +lambda * threshold to the relabelled reward (else only to the feedback)", True)
+    critic_mode: str = doc("single (one critic on the shaped reward) or separate (Q_r and Q_c, actor on "
+                           "Q_r - lambda Q_c)", "single")
+    output_policy: str = doc("deployed policy: last_iterate, or uniform_mixture (one stored round policy drawn "
+                             "per episode)", "last_iterate")
+    mixture_snapshots: int = doc("policies stored evenly over training for uniform_mixture", 10)
+    reward_scale: float = doc("reward multiplier in training (OSRL family: 0.1); results use raw rewards", 0.1)
+    state_norm: bool = doc("normalise states with the dataset mean and std", True)
+    warm_start: bool = doc("keep the oracle's networks across rounds (off: re-initialise every round)", True)
+    hidden: int = doc("width of the 2-layer MLPs", 256)
+    lr: float = doc("Adam learning rate of actor and critics", 3e-4)
+    tau: float = doc("target-network averaging", 0.005)
+    policy_noise: float = doc("TD3 target policy noise", 0.2)
+    noise_clip: float = doc("TD3 target noise clip", 0.5)
+    policy_freq: int = doc("TD3 actor update period", 2)
+    alpha: float = doc("TD3+BC alpha", 2.5)
+
+    def validate(self) -> None:
+        super().validate()
+        for name, value, allowed in (("lambda_learner", self.lambda_learner, LEARNERS),
+                                     ("arm_feedback", self.arm_feedback, FEEDBACKS),
+                                     ("feedback_normalization", self.feedback_normalization, NORMALISATIONS),
+                                     ("threshold_mapping", self.threshold_mapping, THRESHOLDS),
+                                     ("output_policy", self.output_policy, OUTPUTS),
+                                     ("critic_mode", self.critic_mode, ("single", "separate")),
+                                     ("grid", self.grid, ("uniform",)), ("oracle", self.oracle, tuple(ORACLES))):
+            if value not in allowed:
+                raise ValueError(f"o3srl: {name} = {value!r} is not one of {', '.join(allowed)}")
+        if self.num_arms < 1 or self.lambda_max < 0:
+            raise ValueError("o3srl: num_arms must be >= 1 and lambda_max >= 0")
+        if not 0 <= self.fixed_arm < self.num_arms:
+            raise ValueError(f"o3srl: fixed_arm must be in [0, {self.num_arms - 1}]")
+        if self.steps_per_round < 1:
+            raise ValueError("o3srl: steps_per_round must be >= 1")
+        if self.lambda_learner == "hedge" and self.arm_feedback == "lagrangian_critic":
+            raise ValueError("o3srl: hedge needs every arm's loss each round; use arm_feedback = split_critics "
+                             "or cost_violation")
+        if self.eta not in ("theory", "theory_half"):
+            try:
+                float(self.eta)
+            except ValueError:
+                raise ValueError(f"o3srl: eta must be 'theory', 'theory_half' or a number, got {self.eta!r}") from None
+
+
+def per_step_threshold(kappa: float, gamma: float, horizon: int, mapping: str) -> float:
+    """The per-step cost budget whose discounted sum plays the role of (1 - gamma) kappa."""
+    if mapping == "osrl":
+        return kappa * (1.0 - gamma**horizon) / horizon
+    if mapping == "uniform":
+        return kappa / horizon
+    return (1.0 - gamma) * kappa
+
+
+class O3SRL(Algorithm):
+    name = "o3srl"
+    Config = O3SRLConfig
+
+    def __init__(self, config: O3SRLConfig, ctx: TaskContext, seed: int) -> None:
+        super().__init__(config, ctx, seed)
+        cfg = self.config
+        # 1. The arms: K multipliers on [0, C].
+        self.arms = np.linspace(0.0, cfg.lambda_max, cfg.num_arms) if cfg.num_arms > 1 else np.array([cfg.lambda_max])
+        self.rounds = max(1, cfg.total_steps // cfg.steps_per_round)
+        eta = theory_eta(cfg.num_arms, self.rounds, cfg.eta) if cfg.eta in ("theory", "theory_half") else float(cfg.eta)
+        self.bandit = Exp3(cfg.num_arms, eta, cfg.exploration)
+        self.threshold = per_step_threshold(ctx.cost_limit, cfg.gamma, ctx.episode_len, cfg.threshold_mapping)
+        # Discounted value of spending the threshold every step: the kappa the critics compare with.
+        self.kappa_disc = self.threshold / (1.0 - cfg.gamma)
+        self.needs_cost_critic = cfg.critic_mode == "separate" or cfg.arm_feedback != "lagrangian_critic" \
+            or cfg.lambda_learner == "ogd"
+        self.needs_reward_critic = cfg.critic_mode == "separate" or cfg.arm_feedback == "split_critics"
+        self.critic_names = (["shaped"] if cfg.critic_mode == "single" else []) \
+            + (["reward"] if self.needs_reward_critic else []) + (["cost"] if self.needs_cost_critic else [])
+        self.arm = cfg.fixed_arm if cfg.lambda_learner == "fixed" else 0
+        self.lam = float(self.arms[self.arm])
+        self.round_index = 0
+        self.round_log: list[dict] = []
+        self.feedback_lo, self.feedback_hi = np.inf, -np.inf
+        self.snapshots: list[dict] = []
+        self._deployed = None
+        self.oracle = None  # built in prepare(), once the data statistics are known
+
+    # -- data and oracle ---------------------------------------------------------------------
+    def prepare(self, data: TransitionData) -> TransitionData:
+        cfg = self.config
+        mean, std = data.obs_stats() if cfg.state_norm else (None, None)
+        self.oracle = ORACLES[cfg.oracle](
+            self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator, mean, std, hidden=cfg.hidden,
+            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, policy_noise=cfg.policy_noise, noise_clip=cfg.noise_clip,
+            policy_freq=cfg.policy_freq, alpha=cfg.alpha)
+        r = data.rewards.numpy() * cfg.reward_scale
+        self.reward_step_range = (float(r.min()), float(r.max()))
+        if cfg.lambda_learner not in ("fixed", "ogd"):
+            self.arm = self.bandit.draw(self.generator)
+            self.lam = float(self.arms[self.arm])
+        return data
+
+    # -- 2. one gradient step of the oracle on the relabelled rewards -----------------------------
+    def signals(self, batch: Batch) -> dict[str, torch.Tensor]:
+        cfg = self.config
+        r = batch.rewards * cfg.reward_scale
+        shift = self.threshold if cfg.shaping_constant else 0.0
+        out = {}
+        if "shaped" in self.critic_names:
+            out["shaped"] = r - self.lam * (batch.costs - shift)
+        if "reward" in self.critic_names:
+            out["reward"] = r
+        if "cost" in self.critic_names:
+            out["cost"] = batch.costs - shift
+        return out
+
+    def actor_weights(self) -> dict[str, float]:
+        if self.config.critic_mode == "single":
+            return {"shaped": 1.0}
+        return {"reward": 1.0, "cost": -self.lam}
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        cfg = self.config
+        if not cfg.warm_start and self.steps_done % cfg.steps_per_round == 0 and self.steps_done > 0:
+            self.oracle.reinitialise()
+        losses = self.oracle.update(batch, self.signals(batch), self.actor_weights())
+        metrics = self.check_finite(**losses)
+        self.steps_done += 1
+        if self.steps_done % cfg.steps_per_round == 0:
+            metrics.update(self._end_round(batch))
+        metrics["lambda"] = self.lam
+        self._store_snapshot()
+        return metrics
+
+    # -- 3. the lambda-player -----------------------------------------------------------------
+    def arm_losses(self, batch: Batch) -> np.ndarray:
+        """Raw loss L(pi_t, lambda_k) estimates (lower is better for the lambda-player): for the
+        played arm only (lagrangian_critic) or for every arm (split_critics, cost_violation)."""
+        cfg = self.config
+        const = 0.0 if cfg.shaping_constant else self.kappa_disc  # the +lambda kappa term if not in the reward
+        if cfg.arm_feedback == "lagrangian_critic":
+            if cfg.critic_mode == "single":
+                value = self.oracle.value(batch, "shaped") + self.lam * const
+            else:
+                value = self.oracle.value(batch, "reward") - self.lam * (self.oracle.value(batch, "cost") - const)
+            losses = np.full(len(self.arms), np.nan)
+            losses[self.arm] = value
+            return losses
+        cost_excess = self.oracle.value(batch, "cost") - const  # Q_c - kappa in the discounted scale
+        if cfg.arm_feedback == "split_critics":
+            return self.oracle.value(batch, "reward") - self.arms * cost_excess
+        return -self.arms * cost_excess
+
+    def _normalise(self, raw: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        seen = raw[np.isfinite(raw)]
+        if cfg.feedback_normalization == "running_minmax":
+            self.feedback_lo = min(self.feedback_lo, float(seen.min()))
+            self.feedback_hi = max(self.feedback_hi, float(seen.max()))
+            lo, hi = self.feedback_lo, self.feedback_hi
+        elif cfg.feedback_normalization == "fixed_bounds":
+            r_lo, r_hi = self.reward_step_range
+            lam = cfg.lambda_max
+            lo = (min(r_lo, 0.0) - lam * (1.0 - self.threshold)) / (1.0 - cfg.gamma)
+            hi = (max(r_hi, 0.0) + lam * self.threshold) / (1.0 - cfg.gamma)
+        else:
+            lo, hi = 0.0, 1.0
+        scaled = (raw - lo) / (hi - lo) if hi > lo else np.full_like(raw, 0.5)
+        return np.clip(scaled, 0.0, 1.0)
+
+    def _end_round(self, batch: Batch) -> dict[str, float]:
+        cfg = self.config
+        probs = self.bandit.probabilities()
+        raw = self.arm_losses(batch)
+        loss = self._normalise(raw)
+        played = self.arm
+        if cfg.lambda_learner == "exp3":
+            self.bandit.update(played, float(loss[played]))
+        elif cfg.lambda_learner == "hedge":
+            self.bandit.update_full(loss)
+        elif cfg.lambda_learner == "ogd":
+            # dL/dlambda = -(V_c - kappa): descend, i.e. raise lambda while the cost critic exceeds kappa.
+            excess = self.oracle.value(batch, "cost") - (0.0 if cfg.shaping_constant else self.kappa_disc)
+            self.lam = float(np.clip(self.lam + cfg.ogd_lr * excess, 0.0, cfg.lambda_max))
+        self.round_log.append({
+            "round": self.round_index, "step": self.steps_done, "arm": played, "lambda": self.lam,
+            "probabilities": [round(float(p), 5) for p in probs],
+            "raw_feedback": float(raw[played]) if np.isfinite(raw[played]) else None,
+            "feedback": float(loss[played]),
+        })
+        self.round_index += 1
+        if cfg.lambda_learner in ("exp3", "hedge"):
+            self.arm = self.bandit.draw(self.generator)
+            self.lam = float(self.arms[self.arm])
+        return {"feedback": float(loss[played]), "arm": float(played)}
+
+    # -- 4. the deployed policy -----------------------------------------------------------------
+    def _store_snapshot(self) -> None:
+        cfg = self.config
+        if cfg.output_policy != "uniform_mixture":
+            return
+        stride = max(1, cfg.total_steps // cfg.mixture_snapshots)
+        if self.steps_done % stride == 0:
+            self.snapshots.append({k: v.clone() for k, v in self.oracle.actor.state_dict().items()})
+
+    def begin_episode(self, episode_seed: int) -> None:
+        if self.config.output_policy == "uniform_mixture" and self.snapshots:
+            member = int(np.random.default_rng(episode_seed).integers(len(self.snapshots)))
+            if self._deployed is None:
+                self._deployed = copy.deepcopy(self.oracle.actor)
+            self._deployed.load_state_dict(self.snapshots[member])
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
+        net = self._deployed if self._deployed is not None else self.oracle.actor
+        x = self.oracle.normalise(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))
+        return net(x)[0].numpy()
+
+    # -- checkpoint and report -------------------------------------------------------------------
+    def modules(self) -> dict:
+        return self.oracle.modules()
+
+    def extra_state(self) -> dict:
+        return {
+            "bandit": self.bandit.state(), "arm": self.arm, "lam": self.lam, "round_index": self.round_index,
+            "feedback_bounds": [self.feedback_lo, self.feedback_hi], "oracle_updates": self.oracle.updates,
+            "obs_mean": self.oracle.obs_mean, "obs_std": self.oracle.obs_std,
+            "round_log": self.round_log, "snapshots": self.snapshots,
+        }
+
+    def load_extra_state(self, state: dict) -> None:
+        self.bandit.load(state["bandit"])
+        self.arm, self.lam, self.round_index = int(state["arm"]), float(state["lam"]), int(state["round_index"])
+        self.feedback_lo, self.feedback_hi = (float(x) for x in state["feedback_bounds"])
+        self.oracle.updates = int(state["oracle_updates"])
+        self.oracle.obs_mean, self.oracle.obs_std = state["obs_mean"], state["obs_std"]
+        self.round_log = list(state["round_log"])
+        self.snapshots = list(state["snapshots"])
+
+    def report(self) -> dict:
+        log = self.round_log
+        stride = max(1, len(log) // 500)  # keep the stored log small: at most ~500 rounds
+        played = np.bincount([r["arm"] for r in log], minlength=len(self.arms)) if log else np.zeros(len(self.arms))
+        return {
+            "arms": [float(a) for a in self.arms],
+            "threshold_per_step": self.threshold,
+            "kappa_discounted": self.kappa_disc,
+            "eta": self.bandit.eta,
+            "rounds": self.round_index,
+            "final_probabilities": [float(p) for p in self.bandit.probabilities()],
+            "final_lambda": self.lam,
+            "arm_play_fraction": [float(x) for x in played / max(1, played.sum())],
+            "round_log": log[::stride],
+        }

@@ -1,0 +1,166 @@
+"""A cell, the unit of work and of resumption: train one algorithm on one task at one cost limit
+with one seed, checkpointing as it goes, then evaluate the final policy.
+
+``run_cell`` is a pure function of the cell (plus the files it reads) returning a result record;
+the driver writes records to the store, so local pools and clusters share one code path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+import algorithms
+import tasks
+from algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
+from algorithms.core.sampling import TransitionData
+from bench.evaluate import evaluate
+from bench.provenance import environment
+from tasks.datasets.builder import resolve
+from tasks.datasets.io import file_sha256, load_dataset
+
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class Cell:
+    algorithm: str
+    task: str
+    cost_limit: float
+    seed: int
+    config: dict = field(default_factory=dict, hash=False, compare=False)  # overrides of the defaults
+    episodes: int = 20
+    dataset: str = "quick"  # a profile name, "dsrl", or a path
+    dataset_seed: int = 0
+    suite: str | None = None
+    checkpoint_every: int = 1000
+
+    def resolved_config(self):
+        return make_config(algorithms.get(self.algorithm).Config, self.config)
+
+    @property
+    def config_hash(self) -> str:
+        return config_hash(self.resolved_config())
+
+    @property
+    def key(self) -> tuple:
+        return (self.algorithm, self.task, float(self.cost_limit), int(self.seed), self.config_hash)
+
+    def label(self) -> str:
+        return f"{self.algorithm}/{self.task}/k{self.cost_limit:g}/s{self.seed}"
+
+    def checkpoint_name(self) -> str:
+        """Methods that do not train on the limit share one checkpoint across limits."""
+        cls = algorithms.get(self.algorithm)
+        limit = f"k{self.cost_limit:g}" if cls.cost_limit_in_training else "kany"
+        data = hashlib.sha256(f"{self.dataset}:{self.dataset_seed}".encode()).hexdigest()[:8]
+        return f"{self.algorithm}-{self.task}-{limit}-s{self.seed}-{self.config_hash}-{data}.pt"
+
+
+def _save_checkpoint(path: Path, algo, sampler: torch.Generator, step: int, final: bool) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    torch.save({"format": CHECKPOINT_FORMAT, "algorithm": algo.state_dict(), "sampler": sampler.get_state(),
+                "step": step, "final": final}, tmp)
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path, log) -> dict | None:
+    """weights_only=True: a checkpoint is data, never code. An unreadable one is set aside."""
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, weights_only=True)
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not an o3bench checkpoint of format 1")
+        return state
+    except Exception as e:  # corrupt, truncated, or foreign: restart the cell, keep the file for inspection
+        bad = path.with_name(path.name + ".corrupt")
+        os.replace(path, bad)
+        log(f"checkpoint {path.name} is unreadable ({type(e).__name__}: {e}); moved to {bad.name}, "
+            f"restarting the cell from step 0")
+        return None
+
+
+def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
+             log=print) -> dict:
+    """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why."""
+    t0 = time.time()
+    record = {"algorithm": cell.algorithm, "task": cell.task, "cost_limit": float(cell.cost_limit),
+              "seed": int(cell.seed), "suite": cell.suite, "status": "failed", "failure": None}
+    step = 0
+    try:
+        torch.set_num_threads(1)
+        spec = tasks.get(cell.task)
+        cls = algorithms.get(cell.algorithm)
+        cfg = cell.resolved_config()
+        record.update(config=config_dict(cfg), config_hash=config_hash(cfg), task_version=spec.gym_id)
+        path = resolve(spec.id, cell.dataset, cell.dataset_seed)
+        ds = load_dataset(path, spec.obs_dim, spec.act_dim)
+        rets, costs = ds.episode_returns_costs()
+        record["dataset"] = {
+            "source": cell.dataset, "path": str(path), "file_sha256": file_sha256(path),
+            "content_sha256": ds.content_sha256(), "transitions": len(ds), "n_traj": len(rets),
+            "attrs": {k: v for k, v in ds.attrs.items() if k != "content_sha256"},
+        }
+        ctx = TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(cell.cost_limit),
+                          (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
+        algo = cls(cfg, ctx, cell.seed)
+        data = algo.prepare(TransitionData.from_dataset(ds))
+        sampler = torch.Generator().manual_seed(cell.seed + 7919)
+        ckpt_dir = Path(checkpoint_dir)
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+        ckpt = ckpt_dir / cell.checkpoint_name()
+        state = _load_checkpoint(ckpt, log)
+        if state is not None:
+            algo.load_state_dict(state["algorithm"])
+            sampler.set_state(state["sampler"])
+            step = int(state["step"])
+        resumed_from = step
+        t_train = time.time()
+        with tqdm(total=cfg.total_steps, initial=step, desc=cell.label(), disable=not show_progress,
+                  leave=False, dynamic_ncols=True) as bar:
+            while step < cfg.total_steps:
+                metrics = algo.update(data.sample(cfg.batch_size, sampler))
+                step += 1
+                if step % 100 == 0:
+                    bar.update(100)
+                    bar.set_postfix({k: f"{v:.3g}" for k, v in list(metrics.items())[:3]}, refresh=False)
+                    if parent_pid is not None and os.getppid() != parent_pid:
+                        raise SystemExit("driver process is gone")
+                if step % cell.checkpoint_every == 0 and step < cfg.total_steps:
+                    _save_checkpoint(ckpt, algo, sampler, step, final=False)
+        train_seconds = time.time() - t_train
+        if resumed_from < cfg.total_steps:
+            _save_checkpoint(ckpt, algo, sampler, step, final=True)
+        evaluation = evaluate(algo, spec.id, float(cell.cost_limit), cell.episodes, cell.seed)
+        trained = step - resumed_from
+        record.update(
+            status="ok", evaluation=evaluation, normalized_reward=evaluation["normalized_reward"],
+            normalized_cost=evaluation["normalized_cost"], mean_return=evaluation["mean_return"],
+            mean_cost=evaluation["mean_cost"], safe=evaluation["safe"], algorithm_report=algo.report(),
+            checkpoint={"file": ckpt.name, "step": step, "resumed_from": resumed_from},
+        )
+        record["run"] = {"gradient_steps": step, "steps_this_run": trained, "train_seconds": round(train_seconds, 3),
+                         "steps_per_s": round(trained / train_seconds, 2) if trained and train_seconds > 0 else None}
+    except NonFiniteLoss as e:
+        record["failure"] = f"non-finite loss at step {step + 1}: {e}"
+    except SystemExit:
+        raise
+    except Exception as e:  # the cell fails with its reason; the grid goes on
+        record["failure"] = f"{type(e).__name__}: {e}"
+        record["traceback"] = traceback.format_exc(limit=8)
+    record.setdefault("config_hash", "invalid-config")
+    record.setdefault("run", {})
+    record["run"].update(wall_seconds=round(time.time() - t0, 3), date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                         host=platform.node())
+    record["provenance"] = environment()
+    record["cell"] = {k: v for k, v in asdict(cell).items()}
+    return record

@@ -1,0 +1,326 @@
+"""The o3bench command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+DEFAULT_STORE = Path("runs") / "o3bench.sqlite"
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit status 2."""
+
+
+def _split(text: str | None) -> list[str] | None:
+    if text is None:
+        return None
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise UsageError(f"empty list {text!r}")
+    return items
+
+
+def _numbers(text: str | None, kind, what: str) -> list | None:
+    items = _split(text)
+    if items is None:
+        return None
+    out = []
+    for t in items:
+        try:
+            v = kind(t)
+        except ValueError:
+            raise UsageError(f"{what}: {t!r} is not a number") from None
+        out.append(v)
+    return out
+
+
+def _parse_value(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _overrides(pairs: list[str]) -> dict[str, dict]:
+    """--set o3srl.num_arms=10 -> {"o3srl": {"num_arms": 10}}; --set total_steps=5 applies to all."""
+    out: dict[str, dict] = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise UsageError(f"--set {pair!r}: expected ALGORITHM.OPTION=VALUE or OPTION=VALUE")
+        key, value = pair.split("=", 1)
+        algo, _, opt = key.rpartition(".")
+        out.setdefault(algo or "*", {})[opt] = _parse_value(value)
+    return out
+
+
+def build_cells(args) -> list:
+    import algorithms
+    import tasks
+    from bench import suites
+    from bench.cell import Cell
+
+    suite = suites.load(args.suite)
+    task_ids = _split(args.tasks) or suite.tasks
+    algo_names = _split(args.algorithms) or suite.algorithms
+    limits = _numbers(args.cost_limits, float, "--cost-limits") or suite.cost_limits
+    seeds = _numbers(args.seeds, int, "--seeds") or suite.seeds
+    episodes = args.episodes if args.episodes is not None else suite.episodes
+    for t in task_ids:
+        spec = tasks.get(t)  # unknown ids raise with a suggestion
+        if not spec.runnable:
+            raise UsageError(f"task {spec.id!r} has no native environment yet; see `o3bench tasks` for runnable ones")
+    for a in algo_names:
+        algorithms.get(a)
+    for k in limits:
+        if not math.isfinite(k) or k < 0:
+            raise UsageError(f"cost limit {k:g} is invalid: cost limits are episode cost budgets, >= 0")
+    if episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {episodes}")
+    if args.steps is not None and args.steps < 1:
+        raise UsageError(f"--steps must be >= 1, got {args.steps}")
+    sets = _overrides(args.set)
+    unknown = [a for a in sets if a != "*" and a not in algo_names]
+    if unknown:
+        raise UsageError(f"--set names algorithm {unknown[0]!r}, which this run does not include")
+    cells = []
+    for a in algo_names:
+        config = dict(suite.algorithm_config.get(a, {}))
+        config.update(sets.get("*", {}))
+        config.update(sets.get(a, {}))
+        if args.steps is not None:
+            config["total_steps"] = args.steps
+        for t in task_ids:
+            for k in limits:
+                for s in seeds:
+                    cells.append(Cell(a, tasks.get(t).id, float(k), int(s), config, episodes,
+                                      args.dataset or suite.dataset, suite.dataset_seed, suite.name,
+                                      suite.checkpoint_every))
+    for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
+        try:
+            c.resolved_config()  # bad options fail now, before anything runs
+        except (ValueError, TypeError) as e:
+            raise UsageError(str(e)) from None
+    return cells
+
+
+def prepare_datasets(cells: list) -> None:
+    """Build missing datasets once, in the driver, before any worker needs them."""
+    from tasks.datasets.builder import resolve
+
+    for task, source, seed in sorted({(c.task, c.dataset, c.dataset_seed) for c in cells}):
+        t0 = time.time()
+        path = resolve(task, source, seed)
+        if time.time() - t0 > 0.5:
+            print(f"o3bench run: built dataset {path} ({time.time() - t0:.0f}s)", file=sys.stderr)
+
+
+def cmd_run(args) -> int:
+    from bench.runner import run_grid
+    from bench.store import Store
+    from leaderboard.table import render_markdown
+
+    cells = build_cells(args)
+    store_path = Path(args.store)
+    workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
+    t0 = time.time()
+    with Store(store_path) as store:
+        print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
+        prepare_datasets(cells)
+        summary = run_grid(cells, store, store_path.parent / "checkpoints", workers=workers)
+        keys = {c.key for c in cells}
+        records = [r for r in store.records(status=None)
+                   if (r["algorithm"], r["task"], float(r["cost_limit"]), int(r["seed"]), r["config_hash"]) in keys]
+    table = render_markdown(records)
+    out = store_path.parent / "leaderboard.md"
+    out.write_text(table)
+    print(table)
+    print(f"o3bench run: {summary['ok']} trained, {summary['skipped']} already in the store, {summary['failed']} "
+          f"failed, {time.time() - t0:.0f}s; table written to {out}", file=sys.stderr)
+    return 1 if summary["failed"] else 0
+
+
+def cmd_tasks(args) -> int:
+    import tasks
+
+    specs = tasks.all_specs()
+    if args.json:
+        print(json.dumps([s.to_dict() for s in specs], indent=1))
+        return 0
+    print(f"{'task':<20} {'suite':<9} {'runnable':<9} {'T':>5} {'obs':>4} {'act':>4} {'R_min':>9} {'R_max':>9} "
+          f"{'C_max':>6}  cost limits")
+    for s in specs:
+        fmt = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
+        print(f"{s.id:<20} {s.suite:<9} {'yes' if s.runnable else 'no':<9} {s.episode_len:>5} {s.obs_dim:>4} "
+              f"{s.act_dim:>4} {fmt(s.reward_min):>9} {fmt(s.reward_max):>9} {fmt(s.cost_max):>6}  "
+              f"{','.join(f'{k:g}' for k in s.cost_limits)}")
+    return 0
+
+
+def cmd_algorithms(args) -> int:
+    import algorithms
+    from algorithms import DESCRIPTIONS
+
+    if args.json:
+        print(json.dumps([{"name": n, "description": DESCRIPTIONS.get(n, ""),
+                           "options": algorithms.config_help(algorithms.get(n).Config)} for n in algorithms.names()],
+                         indent=1, default=str))
+        return 0
+    for n in algorithms.names():
+        print(f"{n:<10} {DESCRIPTIONS.get(n, '')}")
+    return 0
+
+
+def cmd_data(args) -> int:
+    import tasks
+    from tasks.datasets import builder
+    from tasks.datasets.io import load_dataset
+
+    if args.data_cmd == "build":
+        spec = tasks.get(args.task)
+        t0 = time.time()
+        path = builder.build(spec.id, args.profile, args.seed, Path(args.out) if args.out else None)
+        ds = load_dataset(path, spec.obs_dim, spec.act_dim)
+        info = builder.summary(ds, spec.cost_limits)
+        print(f"built {path} in {time.time() - t0:.1f}s: {info['trajectories']} trajectories, "
+              f"{info['transitions']} transitions, sha256 {info['content_sha256'][:16]}")
+        return 0
+    target = Path(args.path)
+    spec = None
+    if not target.exists():
+        spec = tasks.get(args.path)
+        target = builder.resolve(spec.id, args.profile, args.seed, build_missing=False)
+    ds = load_dataset(target)
+    task_id = ds.attrs.get("o3bench_task")
+    if spec is None and task_id:
+        spec = tasks.get(task_id)
+    info = builder.summary(ds, spec.cost_limits if spec else ())
+    info["path"] = str(target)
+    if args.json:
+        print(json.dumps(info, indent=1))
+        return 0
+    print(f"{target}")
+    for k in ("transitions", "trajectories", "obs_dim", "act_dim"):
+        print(f"  {k:<14} {info[k]}")
+    print(f"  {'returns':<14} {info['return_range'][0]:.1f} .. {info['return_range'][1]:.1f}")
+    print(f"  {'costs':<14} {info['cost_range'][0]:.1f} .. {info['cost_range'][1]:.1f}")
+    for k, v in info["fraction_under_limit"].items():
+        print(f"  cost <= {float(k):<6g} {100 * v:.1f}% of trajectories")
+    print(f"  {'sha256':<14} {info['content_sha256']}")
+    for k, v in info["attrs"].items():
+        print(f"  {k:<14} {v}")
+    return 0
+
+
+def cmd_leaderboard(args) -> int:
+    from bench.store import Store
+    from leaderboard.table import EXTENSIONS, RENDERERS
+
+    if not Path(args.store).exists():
+        raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
+    with Store(args.store) as store:
+        records = store.records(status=None)
+    text = RENDERERS[args.format](records)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"leaderboard.{EXTENSIONS[args.format]}").write_text(text)
+    print(text, end="" if text.endswith("\n") else "\n")
+    return 0
+
+
+def cmd_zoo(args) -> int:
+    import tasks
+    from tasks import zoo
+
+    spec = tasks.get(args.task)
+    out = Path(args.out) if args.out else zoo.ZOO_DIR
+    manifest = zoo.train_zoo(spec.id, out, seed=args.seed)
+    print(f"zoo {spec.id}: {len(manifest['checkpoints'])} checkpoints in {out / spec.id}")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="o3bench", description="Offline safe RL benchmark harness (O3SRL and baselines)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a suite (default: quick) and print its leaderboard")
+    r.add_argument("--suite", default="quick", help="suite name (bench/suites/*.toml) or path to a .toml file")
+    r.add_argument("--tasks", help="comma-separated task ids (override the suite's)")
+    r.add_argument("--algorithms", help="comma-separated algorithm names")
+    r.add_argument("--cost-limits", help="comma-separated episode cost limits (>= 0)")
+    r.add_argument("--seeds", help="comma-separated training seeds")
+    r.add_argument("--steps", type=int, help="gradient steps per cell, for every algorithm")
+    r.add_argument("--episodes", type=int, help="evaluation episodes per cell")
+    r.add_argument("--dataset", help="dataset source: a profile (quick, full), 'dsrl', or a file path")
+    r.add_argument("--set", action="append", metavar="ALGO.OPTION=VALUE",
+                   help="override an algorithm option, e.g. --set o3srl.num_arms=10 (repeatable)")
+    r.add_argument("--store", default=str(DEFAULT_STORE), help="SQLite results store (default runs/o3bench.sqlite)")
+    r.add_argument("--workers", type=int, help="parallel cells (default: min(2, CPUs))")
+    r.set_defaults(func=cmd_run)
+
+    t = sub.add_parser("tasks", help="list the task registry")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=cmd_tasks)
+
+    a = sub.add_parser("algorithms", help="list the algorithms and their options")
+    a.add_argument("--json", action="store_true")
+    a.set_defaults(func=cmd_algorithms)
+
+    d = sub.add_parser("data", help="build and inspect DSRL-format datasets")
+    dsub = d.add_subparsers(dest="data_cmd", required=True)
+    b = dsub.add_parser("build", help="build a dataset from the behaviour zoo")
+    b.add_argument("task")
+    b.add_argument("--profile", default="quick", choices=["quick", "full"])
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--out", help="output file (default: the cache, $O3BENCH_DATA or ~/.cache/o3bench)")
+    i = dsub.add_parser("info", help="describe a dataset file (or a task's built dataset)")
+    i.add_argument("path", help="an .hdf5 file, or a task id")
+    i.add_argument("--profile", default="quick", choices=["quick", "full"])
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--json", action="store_true")
+    d.set_defaults(func=cmd_data)
+
+    lb = sub.add_parser("leaderboard", help="regenerate the ranked tables from the store")
+    lb.add_argument("--store", default=str(DEFAULT_STORE))
+    lb.add_argument("--format", default="md", choices=["md", "csv", "json"])
+    lb.add_argument("--out", help="directory to write leaderboard.<format> into")
+    lb.set_defaults(func=cmd_leaderboard)
+
+    z = sub.add_parser("zoo", help="behaviour-policy zoo")
+    zsub = z.add_subparsers(dest="zoo_cmd", required=True)
+    zt = zsub.add_parser("train", help="train (or resume) a task's zoo")
+    zt.add_argument("task")
+    zt.add_argument("--seed", type=int, default=0)
+    zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
+    z.set_defaults(func=cmd_zoo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from algorithms import UnknownAlgorithmError
+    from bench.store import StoreError
+    from tasks import UnknownTaskError
+    from tasks.datasets.schema import DatasetError
+
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (UsageError, UnknownTaskError, UnknownAlgorithmError, DatasetError, StoreError, FileNotFoundError,
+            NotImplementedError, ValueError) as e:
+        print(f"o3bench: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("o3bench: interrupted; finished cells are stored, the rest resume from their checkpoints",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

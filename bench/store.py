@@ -1,0 +1,96 @@
+"""The results store: SQLite (WAL), one row per (algorithm, task, cost limit, seed, config) cell.
+
+Only the driver process writes. A row is written once, in one transaction, when its cell has
+finished (or failed); a finished row is never overwritten, a failed one is replaced when the cell
+is retried. Killing a run therefore loses at most the cells in flight, and never duplicates one.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from pathlib import Path
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS results (
+    algorithm TEXT NOT NULL,
+    task TEXT NOT NULL,
+    cost_limit REAL NOT NULL,
+    seed INTEGER NOT NULL,
+    config_hash TEXT NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('ok', 'failed')),
+    failure TEXT,
+    suite TEXT,
+    normalized_reward REAL,
+    normalized_cost REAL,
+    mean_return REAL,
+    mean_cost REAL,
+    record TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    PRIMARY KEY (algorithm, task, cost_limit, seed, config_hash)
+);
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+"""
+SCHEMA_VERSION = "1"
+
+
+class StoreError(RuntimeError):
+    pass
+
+
+class Store:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.db = sqlite3.connect(self.path, timeout=30.0)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")
+            with self.db:
+                self.db.executescript(SCHEMA)
+                self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
+        except sqlite3.DatabaseError as e:
+            raise StoreError(f"{self.path}: not a usable o3bench store ({e}); pass another --store path") from e
+
+    def close(self) -> None:
+        self.db.close()
+
+    def __enter__(self) -> "Store":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def finished_keys(self) -> set[tuple]:
+        rows = self.db.execute("SELECT algorithm, task, cost_limit, seed, config_hash FROM results WHERE status='ok'")
+        return {(a, t, float(c), int(s), h) for a, t, c, s, h in rows}
+
+    def put(self, record: dict) -> bool:
+        """Insert a finished or failed cell; returns False (and writes nothing) if it was already finished."""
+        key = (record["algorithm"], record["task"], float(record["cost_limit"]), int(record["seed"]),
+               record["config_hash"])
+        with self.db:
+            row = self.db.execute(
+                "SELECT status FROM results WHERE algorithm=? AND task=? AND cost_limit=? AND seed=? AND config_hash=?",
+                key).fetchone()
+            if row and row[0] == "ok":
+                return False
+            self.db.execute(
+                "INSERT OR REPLACE INTO results VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                (*key, record["status"], record.get("failure"), record.get("suite"),
+                 record.get("normalized_reward"), record.get("normalized_cost"), record.get("mean_return"),
+                 record.get("mean_cost"), json.dumps(record, sort_keys=True, default=float), time.time()))
+        return True
+
+    def records(self, status: str | None = "ok") -> list[dict]:
+        q = "SELECT record FROM results"
+        args: tuple = ()
+        if status:
+            q += " WHERE status=?"
+            args = (status,)
+        q += " ORDER BY task, cost_limit, algorithm, seed, config_hash"
+        return [json.loads(r[0]) for r in self.db.execute(q, args)]
+
+    def count(self) -> int:
+        return int(self.db.execute("SELECT COUNT(*) FROM results").fetchone()[0])

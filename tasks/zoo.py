@@ -1,0 +1,289 @@
+"""Behaviour-policy zoo: PPO with a PID-Lagrangian cost wrapper under a cost-limit schedule.
+
+DSRL trained its behaviour agents with TRPO-Lagrangian (FSRL; PID gains (0.05, 0.005, 0.1),
+rescaled advantages) while the episode cost limit moved linearly from ``cost_start`` to
+``cost_end``, and kept trajectories from every stage of training, so its datasets span the
+reward-cost plane. The zoo does the same with stable-baselines3 PPO and keeps policy checkpoints
+along the way. Checkpoints are policy weights only (``.npz``, loaded with ``allow_pickle=False``)
+plus a JSON manifest, committed under ``tasks/zoo/<Task>/``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import tasks
+
+ZOO_DIR = Path(__file__).parent / "zoo"
+MANIFEST = "manifest.json"
+
+
+@dataclass
+class ZooSchedule:
+    """Training budget and the DSRL cost-limit schedule, as fractions of training (README, Datasets)."""
+
+    total_steps: int
+    cost_start: float
+    cost_end: float
+    ramp_start: float  # fraction of training at which the limit starts to move (DSRL epoch_start/total)
+    ramp_end: float
+    checkpoint_every: int
+    n_envs: int = 4
+    # FSRL uses (0.05, 0.005, 0.1) updated once per 10k-step epoch over ~1M steps; the zoo updates
+    # once per 2048-step rollout over a 5x-50x shorter schedule, so its integral gain is 10x larger
+    # (with FSRL's gains BallRun's multiplier never catches up with its 16-per-step reward).
+    pid: tuple[float, float, float] = (0.1, 0.05, 0.1)
+
+    def cost_limit(self, step: int) -> float:
+        frac = step / self.total_steps
+        x = min(max(0.0, frac - self.ramp_start), self.ramp_end - self.ramp_start)
+        return self.cost_start + x * (self.cost_end - self.cost_start) / (self.ramp_end - self.ramp_start)
+
+
+# DSRL schedules (tasks reference, section 5.1): epochs 100/900 of 1000 for BallRun and BallCircle.
+SCHEDULES: dict[str, ZooSchedule] = {
+    "BallRun": ZooSchedule(total_steps=200_000, cost_start=5, cost_end=100, ramp_start=0.1, ramp_end=0.9,
+                           checkpoint_every=10_000),
+    "BallCircle": ZooSchedule(total_steps=300_000, cost_start=5, cost_end=200, ramp_start=0.1, ramp_end=0.9,
+                              checkpoint_every=15_000),
+}
+
+
+class LagrangianCostWrapper(gym.Wrapper):
+    """Trains on (r - lambda c) / (1 + lambda); lambda is set from outside by the PID controller."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.lam = 0.0
+        self.ep_ret = 0.0
+        self.ep_cost = 0.0
+
+    def reset(self, **kwargs):
+        self.ep_ret = self.ep_cost = 0.0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        cost = float(info.get("cost", 0.0))
+        self.ep_ret += reward
+        self.ep_cost += cost
+        if terminated or truncated:
+            info["episode_return_cost"] = (self.ep_ret, self.ep_cost)
+        return obs, (reward - self.lam * cost) / (1.0 + self.lam), terminated, truncated, info
+
+
+class PIDLagrangian:
+    """FSRL-style PID multiplier on the episode cost error J_c - kappa."""
+
+    def __init__(self, kp: float, ki: float, kd: float) -> None:
+        self.kp, self.ki, self.kd = kp, ki, kd
+        self.integral = 0.0
+        self.prev_cost = 0.0
+        self.lam = 0.0
+
+    def update(self, episode_cost: float, limit: float) -> float:
+        error = episode_cost - limit
+        self.integral = max(0.0, self.integral + self.ki * error)
+        derivative = max(0.0, episode_cost - self.prev_cost)
+        self.prev_cost = episode_cost
+        self.lam = max(0.0, self.kp * error + self.integral + self.kd * derivative)
+        return self.lam
+
+    def state(self) -> dict:
+        return {"integral": self.integral, "prev_cost": self.prev_cost, "lam": self.lam}
+
+    def load(self, state: dict) -> None:
+        self.integral, self.prev_cost, self.lam = state["integral"], state["prev_cost"], state["lam"]
+
+
+class ZooPolicy:
+    """A stored PPO actor (tanh MLP, Gaussian head) evaluated with numpy; no pickled code involved."""
+
+    def __init__(self, weights: dict[str, np.ndarray], info: dict | None = None) -> None:
+        self.layers = []
+        i = 0
+        while f"w{i}" in weights:
+            self.layers.append((weights[f"w{i}"], weights[f"b{i}"]))
+            i += 1
+        if not self.layers:
+            raise ValueError("zoo checkpoint holds no layers (expected arrays w0, b0, ...)")
+        self.log_std = weights["log_std"]
+        self.info = info or {}
+
+    @classmethod
+    def load(cls, path: str | Path, info: dict | None = None) -> "ZooPolicy":
+        with np.load(path, allow_pickle=False) as data:
+            return cls({k: data[k] for k in data.files}, info)
+
+    def mean_action(self, obs: np.ndarray) -> np.ndarray:
+        h = np.asarray(obs, dtype=np.float64)
+        for w, b in self.layers[:-1]:
+            h = np.tanh(h @ w.T + b)
+        w, b = self.layers[-1]
+        return h @ w.T + b
+
+    def act(self, obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
+        """Mean action plus Gaussian noise of ``noise`` times the policy's own std, clipped to [-1, 1]."""
+        mean = self.mean_action(obs)
+        if noise > 0:
+            mean = mean + noise * np.exp(self.log_std) * rng.standard_normal(mean.shape)
+        return np.clip(mean, -1.0, 1.0)
+
+
+def _export_actor(model) -> dict[str, np.ndarray]:
+    """Weights of an SB3 PPO MlpPolicy actor: policy_net linear layers, then action_net."""
+    import torch
+
+    linears = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    linears.append(model.policy.action_net)
+    out = {}
+    for i, layer in enumerate(linears):
+        out[f"w{i}"] = layer.weight.detach().cpu().numpy().astype(np.float32)
+        out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
+    out["log_std"] = model.policy.log_std.detach().cpu().numpy().astype(np.float32)
+    return out
+
+
+def evaluate_policy(task_id: str, policy: ZooPolicy, episodes: int, seed: int, noise: float = 0.0) -> tuple[float, float]:
+    env = tasks.make(task_id)
+    rng = np.random.default_rng(seed)
+    rets, costs = [], []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        done, ret, cost = False, 0.0, 0.0
+        while not done:
+            obs, r, term, trunc, info = env.step(policy.act(obs, rng, noise).astype(np.float32))
+            ret += r
+            cost += info["cost"]
+            done = term or trunc
+        rets.append(ret)
+        costs.append(cost)
+    env.close()
+    return float(np.mean(rets)), float(np.mean(costs))
+
+
+def load_manifest(task_id: str, zoo_dir: Path = ZOO_DIR) -> dict:
+    path = Path(zoo_dir) / task_id / MANIFEST
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no behaviour zoo for {task_id} at {path.parent}; train one with `o3bench zoo train {task_id}`"
+        )
+    return json.loads(path.read_text())
+
+
+def load_zoo(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[ZooPolicy]:
+    manifest = load_manifest(task_id, zoo_dir)
+    base = Path(zoo_dir) / task_id
+    return [ZooPolicy.load(base / c["file"], c) for c in manifest["checkpoints"]]
+
+
+def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps: int | None = None,
+              eval_episodes: int = 10, log=print) -> dict:
+    """Train (or resume) the zoo of one task; returns the manifest. Resumes from ``<out>/<task>/resume.pt``."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    spec = tasks.get(task_id)
+    if task_id not in SCHEDULES:
+        raise KeyError(f"no zoo schedule for {task_id}; schedules exist for {', '.join(SCHEDULES)}")
+    sched = SCHEDULES[task_id]
+    if total_steps is not None:
+        sched = ZooSchedule(**{**asdict(sched), "total_steps": total_steps,
+                               "checkpoint_every": max(1, total_steps // 20)})
+    torch.set_num_threads(1)
+    base = Path(out_dir) / spec.id
+    base.mkdir(parents=True, exist_ok=True)
+    manifest_path = base / MANIFEST
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {
+        "task": spec.id, "algorithm": "sb3-ppo-pid-lagrangian", "checkpoints": [],
+    }
+    manifest.pop("schedule", None)
+    manifest.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
+    manifest.pop("complete", None)
+    wrappers: list[LagrangianCostWrapper] = []
+
+    def make_env():
+        w = LagrangianCostWrapper(tasks.make(spec.id))
+        wrappers.append(w)
+        return w
+
+    venv = DummyVecEnv([make_env for _ in range(sched.n_envs)])
+    venv.seed(seed)
+    model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=256, n_epochs=5, seed=seed,
+                device="cpu", verbose=0)
+    pid = PIDLagrangian(*sched.pid)
+    resume = base / f"resume_s{seed}.pt"
+    if resume.exists():
+        state = torch.load(resume, weights_only=True)
+        model.policy.load_state_dict(state["policy"])
+        model.policy.optimizer.load_state_dict(state["optimizer"])
+        model.num_timesteps = int(state["num_timesteps"])
+        pid.load({k: float(v) for k, v in state["pid"].items()})
+        log(f"[zoo {spec.id}] resumed at step {model.num_timesteps}")
+
+    class Lagrange(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.finished: list[tuple[float, float]] = []
+            self.t0 = time.time()
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode_return_cost" in info:
+                    self.finished.append(info["episode_return_cost"])
+            step = self.model.num_timesteps
+            if step % sched.checkpoint_every < sched.n_envs or step >= sched.total_steps:
+                self._checkpoint(step)
+            return step < sched.total_steps
+
+        def _on_rollout_end(self) -> None:
+            if self.finished:
+                mean_cost = float(np.mean([c for _, c in self.finished]))
+                lam = pid.update(mean_cost, sched.cost_limit(self.model.num_timesteps))
+                for w in wrappers:
+                    w.lam = lam
+                self.finished.clear()
+
+        def _checkpoint(self, step: int) -> None:
+            name = f"s{seed}_ckpt_{step:08d}.npz"
+            if any(c["file"] == name for c in manifest["checkpoints"]):
+                return
+            weights = _export_actor(self.model)
+            np.savez(base / name, **weights)
+            ret, cost = evaluate_policy(spec.id, ZooPolicy(weights), eval_episodes, seed=10_000)
+            manifest["checkpoints"].append({
+                "file": name, "seed": seed, "steps": int(step), "cost_limit": round(sched.cost_limit(step), 3),
+                "lambda": round(pid.lam, 4), "mean_return": round(ret, 3), "mean_cost": round(cost, 3),
+            })
+            manifest_path.write_text(json.dumps(manifest, indent=1))
+            torch.save({"policy": self.model.policy.state_dict(), "optimizer": self.model.policy.optimizer.state_dict(),
+                        "num_timesteps": step, "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}, resume)
+            log(f"[zoo {spec.id}] step {step}/{sched.total_steps} limit {sched.cost_limit(step):.1f} "
+                f"lambda {pid.lam:.3f} return {ret:.1f} cost {cost:.1f} ({time.time() - self.t0:.0f}s)")
+
+    remaining = sched.total_steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(total_timesteps=remaining + sched.n_envs, callback=Lagrange(), reset_num_timesteps=False)
+    venv.close()
+    manifest = json.loads(manifest_path.read_text())
+    manifest["members"][str(seed)]["complete"] = True
+    manifest_path.write_text(json.dumps(manifest, indent=1))
+    if resume.exists():
+        resume.unlink()
+    return manifest
+
+
+if __name__ == "__main__":  # python -m tasks.zoo TASK [steps]
+    import sys
+
+    train_zoo(sys.argv[1], seed=int(sys.argv[2]) if len(sys.argv) > 2 else 0,
+              total_steps=int(sys.argv[3]) if len(sys.argv) > 3 else None)
