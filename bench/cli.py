@@ -48,6 +48,19 @@ def _parse_value(text: str):
         return text
 
 
+def _dataset_sources(text: str) -> str | dict[str, str]:
+    """'quick' | 'dsrl' | PATH for every task, or TASK=SOURCE,TASK=SOURCE per task."""
+    if "=" not in text:
+        return text
+    out = {}
+    for item in _split(text):
+        task, sep, src = item.partition("=")
+        if not sep or not src:
+            raise UsageError(f"--dataset {item!r}: expected TASK=SOURCE")
+        out[task] = src
+    return out
+
+
 def _overrides(pairs: list[str]) -> dict[str, dict]:
     """--set o3srl.num_arms=10 -> {"o3srl": {"num_arms": 10}}; --set total_steps=5 applies to all."""
     out: dict[str, dict] = {}
@@ -85,6 +98,7 @@ def build_cells(args) -> list:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
     if args.steps is not None and args.steps < 1:
         raise UsageError(f"--steps must be >= 1, got {args.steps}")
+    source = _dataset_sources(args.dataset) if args.dataset else suite.dataset
     sets = _overrides(args.set)
     unknown = [a for a in sets if a != "*" and a not in algo_names]
     if unknown:
@@ -99,9 +113,10 @@ def build_cells(args) -> list:
         for t in task_ids:
             for k in limits:
                 for s in seeds:
-                    cells.append(Cell(a, tasks.get(t).id, float(k), int(s), config, episodes,
-                                      args.dataset or suite.dataset, suite.dataset_seed, suite.name,
-                                      suite.checkpoint_every))
+                    tid = tasks.get(t).id
+                    data = source.get(tid, "quick") if isinstance(source, dict) else source
+                    cells.append(Cell(a, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
+                                      suite.name, suite.checkpoint_every))
     for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
         try:
             c.resolved_config()  # bad options fail now, before anything runs
@@ -258,7 +273,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--seeds", help="comma-separated training seeds")
     r.add_argument("--steps", type=int, help="gradient steps per cell, for every algorithm")
     r.add_argument("--episodes", type=int, help="evaluation episodes per cell")
-    r.add_argument("--dataset", help="dataset source: a profile (quick, full), 'dsrl', or a file path")
+    r.add_argument("--dataset", help="dataset source for every task: a profile (quick, full), 'dsrl', or a file "
+                   "path; or per task: TASK=SOURCE,TASK=SOURCE")
     r.add_argument("--set", action="append", metavar="ALGO.OPTION=VALUE",
                    help="override an algorithm option, e.g. --set o3srl.num_arms=10 (repeatable)")
     r.add_argument("--store", default=str(DEFAULT_STORE), help="SQLite results store (default runs/o3bench.sqlite)")

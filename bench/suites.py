@@ -17,7 +17,7 @@ class Suite:
     cost_limits: list[float]
     seeds: list[int]
     episodes: int = 20
-    dataset: str = "quick"
+    dataset: str | dict[str, str] = "quick"  # one source for all tasks, or {task: source}
     dataset_seed: int = 0
     checkpoint_every: int = 1000
     description: str = ""

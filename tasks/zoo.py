@@ -11,7 +11,7 @@ plus a JSON manifest, committed under ``tasks/zoo/<Task>/``.
 from __future__ import annotations
 
 import json
-import math
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -109,11 +109,11 @@ class ZooPolicy:
     def __init__(self, weights: dict[str, np.ndarray], info: dict | None = None) -> None:
         self.layers = []
         i = 0
-        while f"w{i}" in weights:
+        while f"w{i}" in weights and f"b{i}" in weights:
             self.layers.append((weights[f"w{i}"], weights[f"b{i}"]))
             i += 1
-        if not self.layers:
-            raise ValueError("zoo checkpoint holds no layers (expected arrays w0, b0, ...)")
+        if not self.layers or "log_std" not in weights:
+            raise ValueError(f"zoo checkpoint holds arrays {sorted(weights)}; expected w0, b0, ..., log_std")
         self.log_std = weights["log_std"]
         self.info = info or {}
 
@@ -149,6 +149,12 @@ def _export_actor(model) -> dict[str, np.ndarray]:
         out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
     out["log_std"] = model.policy.log_std.detach().cpu().numpy().astype(np.float32)
     return out
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
 
 
 def evaluate_policy(task_id: str, policy: ZooPolicy, episodes: int, seed: int, noise: float = 0.0) -> tuple[float, float]:
@@ -264,7 +270,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 "file": name, "seed": seed, "steps": int(step), "cost_limit": round(sched.cost_limit(step), 3),
                 "lambda": round(pid.lam, 4), "mean_return": round(ret, 3), "mean_cost": round(cost, 3),
             })
-            manifest_path.write_text(json.dumps(manifest, indent=1))
+            _write_json(manifest_path, manifest)
             torch.save({"policy": self.model.policy.state_dict(), "optimizer": self.model.policy.optimizer.state_dict(),
                         "num_timesteps": step, "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}, resume)
             log(f"[zoo {spec.id}] step {step}/{sched.total_steps} limit {sched.cost_limit(step):.1f} "
@@ -276,7 +282,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     venv.close()
     manifest = json.loads(manifest_path.read_text())
     manifest["members"][str(seed)]["complete"] = True
-    manifest_path.write_text(json.dumps(manifest, indent=1))
+    _write_json(manifest_path, manifest)
     if resume.exists():
         resume.unlink()
     return manifest

@@ -57,6 +57,8 @@ def grid_filter(returns: np.ndarray, costs: np.ndarray, target: int, rng: np.ran
         cells.setdefault(k, []).append(i)
     pools = [rng.permutation(v).tolist() for _, v in sorted(cells.items())]
     chosen = [pool.pop() for pool in pools]
+    if len(chosen) > target:  # more non-empty cells than room: a random subset of the cells
+        return np.sort(rng.permutation(chosen)[:target])
     pools = [p for p in pools if p]
     while len(chosen) < target and pools:
         j = int(rng.integers(len(pools)))
@@ -139,6 +141,8 @@ def build(task_id: str, profile: str = "quick", seed: int = 0, out: Path | None 
 def resolve(task_id: str, source: str = "quick", seed: int = 0, build_missing: bool = True) -> Path:
     """The dataset file a cell trains on: a profile name (built on demand), ``dsrl`` or a path."""
     spec = tasks.get(task_id)
+    if not spec.runnable and source != "dsrl" and not Path(source).exists():
+        raise DatasetError(f"{spec.id} has no native environment yet, so no dataset can be built for it")
     if source in PROFILES:
         path = dataset_path(spec.id, source, seed)
         if not path.exists():

@@ -69,12 +69,15 @@ def write_dataset(path: str | Path, arrays: dict[str, np.ndarray], attrs: dict) 
     arrays = validate(arrays, source=str(path))
     digest = content_sha256(arrays)
     tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
-    with h5py.File(tmp, "w", track_order=True) as f:
-        for k in KEYS:
-            # No timestamps, so the same build gives the same bytes.
-            f.create_dataset(k, data=arrays[k], compression="gzip", track_times=False)
-        for k, v in sorted(attrs.items()):
-            f.attrs[k] = v
-        f.attrs["content_sha256"] = digest
-    os.replace(tmp, path)
+    try:
+        with h5py.File(tmp, "w", track_order=True) as f:
+            for k in KEYS:
+                # No timestamps, so the same build gives the same bytes.
+                f.create_dataset(k, data=arrays[k], compression="gzip", track_times=False)
+            for k, v in sorted(attrs.items()):
+                f.attrs[k] = v
+            f.attrs["content_sha256"] = digest
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return digest

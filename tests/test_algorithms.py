@@ -1,0 +1,262 @@
+"""Algorithms: EXP3 on synthetic bandits, O3SRL's switches and its response to the cost limit, BC."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import algorithms
+from algorithms.base import NonFiniteLoss, TaskContext, make_config
+from algorithms.core.exp3 import Exp3, theory_eta
+from algorithms.core.sampling import TransitionData
+from algorithms.o3srl import per_step_threshold
+
+# ---------------------------------------------------------------- EXP3 on synthetic bandits
+
+
+def _run_exp3_stochastic(means, rounds, seed):
+    rng = np.random.default_rng(seed)
+    k = len(means)
+    bandit = Exp3(k, theory_eta(k, rounds))
+    gen = torch.Generator().manual_seed(seed)
+    regret = np.zeros(rounds)
+    best = min(means)
+    total = 0.0
+    for t in range(rounds):
+        p = bandit.probabilities()
+        total += float(p @ means) - best  # pseudo-regret of the mixed play
+        regret[t] = total
+        arm = bandit.draw(gen)
+        bandit.update(arm, float(rng.random() < means[arm]))  # Bernoulli loss
+    return bandit, regret
+
+
+def test_exp3_concentrates_on_best_arm_and_regret_is_sublinear():
+    means = np.array([0.5, 0.4, 0.6, 0.2, 0.7])
+    rounds = 8000
+    bandit, regret = _run_exp3_stochastic(means, rounds, seed=0)
+    p = bandit.probabilities()
+    assert p.argmax() == 3 and p[3] > 0.6
+    k = len(means)
+    assert regret[-1] <= math.sqrt(2 * rounds * k * math.log(k))  # EXP3's bound at the theory eta
+    # Sublinear: the average regret keeps falling.
+    assert regret[-1] / rounds < 0.5 * regret[rounds // 8 - 1] / (rounds // 8)
+
+
+def test_exp3_regret_within_bound_against_an_adversary():
+    # Oblivious adversary: the best arm switches halfway; the best fixed arm in hindsight is arm 1.
+    k, rounds = 4, 6000
+    losses = np.full((rounds, k), 0.8)
+    losses[: rounds // 2, 0] = 0.1
+    losses[:, 1] = 0.3
+    losses[rounds // 2:, 2] = 0.0
+    bandit = Exp3(k, theory_eta(k, rounds))
+    gen = torch.Generator().manual_seed(3)
+    expected_loss = 0.0
+    for t in range(rounds):
+        expected_loss += float(bandit.probabilities() @ losses[t])
+        arm = bandit.draw(gen)
+        bandit.update(arm, float(losses[t, arm]))
+    best_fixed = losses.sum(0).min()
+    assert expected_loss - best_fixed <= math.sqrt(2 * rounds * k * math.log(k))
+
+
+def test_hedge_full_information_and_exploration_floor():
+    bandit = Exp3(3, eta=0.5, exploration=0.3)
+    for _ in range(200):
+        bandit.update_full(np.array([1.0, 0.0, 1.0]))
+    p = bandit.probabilities()
+    assert p.argmax() == 1
+    assert p.min() >= 0.3 / 3 - 1e-12  # gamma / K floor
+    assert abs(p.sum() - 1) < 1e-12
+
+
+def test_exp3_rejects_bad_parameters():
+    with pytest.raises(ValueError):
+        Exp3(0, 0.1)
+    with pytest.raises(ValueError):
+        Exp3(3, 0.1, exploration=1.5)
+
+
+# ---------------------------------------------------------------- O3SRL
+
+def _data(n=2000, obs_dim=4, act_dim=2, cost=1.0, seed=0, episode=50):
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
+    rew = (obs[:, 0] + act[:, 0]).astype(np.float32)
+    costs = np.full(n, cost, dtype=np.float32)
+    nxt = np.roll(obs, -1, axis=0)
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[episode - 1::episode] = True
+    return TransitionData(obs, act, rew, costs, nxt, np.zeros(n, dtype=bool), timeouts)
+
+
+def _o3srl(overrides, cost_limit, steps=600, data=None, seed=0):
+    cls = algorithms.get("o3srl")
+    cfg = make_config(cls.Config, {"total_steps": steps, "hidden": 32, "batch_size": 64, **overrides})
+    algo = cls(cfg, TaskContext("Synthetic", 4, 2, 50, cost_limit), seed)
+    data = algo.prepare(data if data is not None else _data())
+    gen = torch.Generator().manual_seed(seed + 1)
+    for _ in range(steps):
+        algo.update(data.sample(cfg.batch_size, gen))
+    return algo
+
+
+def _expected_lambda(algo):
+    return float(np.dot(algo.bandit.probabilities(), algo.arms))
+
+
+def test_tight_limit_pushes_lambda_above_smallest_arm():
+    """Every transition costs 1 and the limit is 0: the lambda-player must leave lambda = 0. With no
+    cost at all, raising lambda only adds +lambda*threshold to the Lagrangian, so lambda = 0 wins.
+    Two arms {0, 5}, a larger eta and a faster critic make 50 rounds enough to see the direction."""
+    fast = {"num_arms": 2, "eta": "0.5", "steps_per_round": 20, "lr": 1e-3}
+    tight = _o3srl(fast, cost_limit=0.0, steps=1000, data=_data(cost=1.0))
+    p_tight = tight.bandit.probabilities()
+    assert p_tight[1] > 0.8
+    loose = _o3srl(fast, cost_limit=40.0, steps=1000, data=_data(cost=0.0))
+    p_loose = loose.bandit.probabilities()
+    assert p_loose[0] > 0.5 > p_tight[0]
+    played_late = [e["arm"] for e in tight.round_log[len(tight.round_log) // 2:]]
+    assert np.mean(played_late) > 0.7  # the lambda actually played is mostly the large arm
+
+
+SWITCHES = [
+    {},
+    {"arm_feedback": "split_critics"},
+    {"arm_feedback": "cost_violation"},
+    {"lambda_learner": "hedge", "arm_feedback": "split_critics"},
+    {"lambda_learner": "hedge", "arm_feedback": "cost_violation"},
+    {"lambda_learner": "ogd"},
+    {"lambda_learner": "fixed", "fixed_arm": 2},
+    {"critic_mode": "separate"},
+    {"feedback_normalization": "fixed_bounds"},
+    {"feedback_normalization": "none"},
+    {"threshold_mapping": "raw", "shaping_constant": False},
+    {"eta": "theory_half", "exploration": 0.1},
+    {"eta": "0.2"},
+    {"warm_start": False, "steps_per_round": 20},
+    {"output_policy": "uniform_mixture", "mixture_snapshots": 3},
+    {"state_norm": False, "reward_scale": 1.0},
+]
+
+
+@pytest.mark.parametrize("overrides", SWITCHES, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "defaults")
+def test_every_switch_trains_and_logs_rounds(overrides):
+    algo = _o3srl(overrides, cost_limit=5.0, steps=100)
+    cfg = algo.config
+    rounds = 100 // cfg.steps_per_round
+    assert len(algo.round_log) == rounds
+    for entry in algo.round_log:
+        assert 0.0 <= entry["feedback"] <= 1.0
+        assert abs(sum(entry["probabilities"]) - 1) < 1e-3
+        assert 0.0 <= entry["lambda"] <= cfg.lambda_max
+    if cfg.lambda_learner == "fixed":
+        assert {e["arm"] for e in algo.round_log} == {2}
+        assert algo.lam == algo.arms[2]
+    action = algo.act(np.zeros(4, dtype=np.float32))
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+    report = algo.report()
+    assert report["rounds"] == rounds and len(report["arms"]) == cfg.num_arms
+
+
+def test_invalid_switches_fail_with_the_allowed_values():
+    cls = algorithms.get("o3srl")
+    with pytest.raises(ValueError, match="lagrangian_critic, split_critics"):
+        make_config(cls.Config, {"arm_feedback": "oracle_magic"})
+    with pytest.raises(ValueError, match="hedge needs"):
+        make_config(cls.Config, {"lambda_learner": "hedge"})
+    with pytest.raises(ValueError, match="did you mean 'num_arms'"):
+        make_config(cls.Config, {"num_arm": 3})
+
+
+def test_arm_grid_and_theory_eta():
+    algo = _o3srl({}, cost_limit=5.0, steps=10)
+    assert np.allclose(algo.arms, [0, 1.25, 2.5, 3.75, 5])
+    assert algo.bandit.eta == pytest.approx(math.sqrt(2 * math.log(5) / (5 * 1)))
+
+
+@pytest.mark.parametrize("mapping,expected", [("osrl", 0.0317), ("uniform", 0.05), ("raw", 0.05)])
+def test_per_step_threshold_matches_protocol_table(mapping, expected):
+    assert per_step_threshold(5.0, 0.99, 100, mapping) == pytest.approx(expected, abs=5e-5)
+    assert per_step_threshold(5.0, 0.99, 1000, "osrl") == pytest.approx(0.0050, abs=5e-5)
+
+
+def test_lagrangian_feedback_on_a_hand_made_batch():
+    """The default feedback is the critic's mean Q(s, pi(s)) of the shaped reward; with cost 1 on every
+    step, a critic trained under a larger lambda reports a smaller (better for the lambda-player) value."""
+    values = {}
+    for arm in (0, 4):
+        algo = _o3srl({"lambda_learner": "fixed", "fixed_arm": arm, "feedback_normalization": "none"},
+                      cost_limit=0.0, steps=400, data=_data(cost=1.0))
+        batch = _data(cost=1.0).sample(256, torch.Generator().manual_seed(0))
+        raw = algo.arm_losses(batch)
+        assert np.isfinite(raw[arm]) and np.isnan(np.delete(raw, arm)).all()
+        values[arm] = raw[arm]
+    assert values[4] < values[0]
+
+
+def test_checkpoint_round_trip_continues_identically():
+    data = _data()
+    a = _o3srl({}, cost_limit=5.0, steps=60, data=data)
+    state = a.state_dict()
+    cls = algorithms.get("o3srl")
+    b = cls(a.config, a.ctx, a.seed)
+    b.prepare(data)
+    b.load_state_dict(state)
+    batch = data.sample(64, torch.Generator().manual_seed(9))
+    ma, mb = a.update(batch), b.update(batch)
+    assert ma == mb
+    assert np.array_equal(a.bandit.probabilities(), b.bandit.probabilities())
+    obs = np.ones(4, dtype=np.float32)
+    assert np.array_equal(a.act(obs), b.act(obs))
+
+
+def test_nan_loss_raises_non_finite():
+    data = _data()
+    data.rewards[:] = float("nan")
+    with pytest.raises(NonFiniteLoss, match="critic_loss"):
+        _o3srl({}, cost_limit=5.0, steps=5, data=data)
+
+
+# ---------------------------------------------------------------- BC
+
+def test_bc_safe_keeps_only_trajectories_within_the_limit():
+    n, episode = 400, 50
+    costs = np.zeros(n, dtype=np.float32)
+    costs[:episode] = 1.0  # the first episode costs 50, the others 0
+    data = _data(n=n, episode=episode)
+    data.costs = torch.as_tensor(costs)
+    cls = algorithms.get("bc_safe")
+    algo = cls(make_config(cls.Config, {"total_steps": 1}), TaskContext("Synthetic", 4, 2, 50, 10.0), 0)
+    kept = algo.prepare(data)
+    assert len(kept) == n - episode
+    assert float(kept.costs.sum()) == 0.0
+    bc_all = algorithms.get("bc_all")(make_config(cls.Config, {"total_steps": 1}),
+                                      TaskContext("Synthetic", 4, 2, 50, 10.0), 0)
+    assert len(bc_all.prepare(data)) == n
+    strict = cls(make_config(cls.Config, {}), TaskContext("Synthetic", 4, 2, 50, 10.0), 0)
+    data.costs = torch.ones(n)
+    with pytest.raises(ValueError, match="no transition"):
+        strict.prepare(data)
+
+
+def test_bc_learns_the_behaviour_action():
+    data = _data(n=1000)
+    data.actions = torch.tanh(data.obs[:, :2])  # a deterministic behaviour policy
+    cls = algorithms.get("bc_all")
+    algo = cls(make_config(cls.Config, {"total_steps": 500, "hidden": 64}), TaskContext("Synthetic", 4, 2, 50, 10.0), 0)
+    d = algo.prepare(data)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(500):
+        metrics = algo.update(d.sample(256, gen))
+    assert metrics["bc_loss"] < 0.01
+
+
+def test_unknown_algorithm_suggests_closest():
+    with pytest.raises(algorithms.UnknownAlgorithmError, match="did you mean 'bc_safe'"):
+        algorithms.get("bc_saf")

@@ -1,0 +1,221 @@
+"""The harness end to end: cells, the store, resumption after a kill, bad input, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bench.cell import Cell, run_cell
+from bench.cli import main
+from bench.store import Store, StoreError
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _cell(datasets, algorithm="o3srl", task="BallRun", seed=1, steps=200, **kw):
+    return Cell(algorithm, task, 10.0, seed, {"total_steps": steps, "hidden": 64}, episodes=3,
+                dataset=datasets[task], checkpoint_every=100, **kw)
+
+
+def _suite(tmp_path, datasets, **overrides) -> Path:
+    cfg = {"tasks": ["BallRun"], "algorithms": ["o3srl"], "cost_limits": [10], "seeds": [1, 2, 3], "episodes": 3,
+           "checkpoint_every": 100, "steps": 600, **overrides}
+    steps = cfg.pop("steps")
+    lines = [f"{k} = {json.dumps(v)}" for k, v in cfg.items()]
+    lines.append("[dataset]")
+    lines += [f"{t} = {json.dumps(p)}" for t, p in datasets.items()]
+    for a in cfg["algorithms"]:
+        lines += [f"[algorithm_config.{a}]", f"total_steps = {steps}", "hidden = 64"]
+    path = tmp_path / "suite.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_cell_is_deterministic_and_records_provenance(tmp_path, tiny_datasets):
+    a = run_cell(_cell(tiny_datasets), tmp_path / "a", log=lambda m: None)
+    b = run_cell(_cell(tiny_datasets), tmp_path / "b", log=lambda m: None)
+    assert a["status"] == "ok", a.get("failure")
+    assert a["evaluation"]["returns"] == b["evaluation"]["returns"]
+    assert a["evaluation"]["costs"] == b["evaluation"]["costs"]
+    assert a["algorithm_report"]["round_log"] == b["algorithm_report"]["round_log"]
+    ev = a["evaluation"]
+    assert len(ev["episode_seeds"]) == 3 and len(set(ev["episode_seeds"])) == 3
+    assert min(ev["episode_seeds"]) > 1_000_000  # disjoint from training seeds
+    assert a["dataset"]["content_sha256"] and a["dataset"]["file_sha256"]
+    assert a["config"]["lambda_learner"] == "exp3" and a["config"]["arm_feedback"] == "lagrangian_critic"
+    assert a["provenance"]["packages"]["torch"]
+    assert a["normalized_cost"] == pytest.approx((ev["mean_cost"]) / 10.0)
+
+
+def test_resume_from_checkpoint_gives_the_same_result(tmp_path, tiny_datasets):
+    full = run_cell(_cell(tiny_datasets, steps=300), tmp_path / "full", log=lambda m: None)
+    # Interrupt after the checkpoint at step 200: run the same cell whose loop dies at step 250.
+    cell = _cell(tiny_datasets, steps=300)
+    import algorithms.o3srl as o3
+
+    original = o3.O3SRL.update
+
+    def dying(self, batch):
+        if self.steps_done == 250:
+            raise KeyboardInterrupt
+        return original(self, batch)
+
+    o3.O3SRL.update = dying
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_cell(cell, tmp_path / "resumed", log=lambda m: None)
+    finally:
+        o3.O3SRL.update = original
+    resumed = run_cell(cell, tmp_path / "resumed", log=lambda m: None)
+    assert resumed["checkpoint"]["resumed_from"] == 200
+    assert resumed["evaluation"]["returns"] == full["evaluation"]["returns"]
+
+
+def test_corrupt_checkpoint_restarts_the_cell(tmp_path, tiny_datasets):
+    cell = _cell(tiny_datasets, steps=100)
+    ckpt_dir = tmp_path / "ck"
+    ckpt_dir.mkdir()
+    (ckpt_dir / cell.checkpoint_name()).write_bytes(b"\x80\x04not a checkpoint")
+    messages = []
+    rec = run_cell(cell, ckpt_dir, log=messages.append)
+    assert rec["status"] == "ok"
+    assert rec["checkpoint"]["resumed_from"] == 0
+    assert any("unreadable" in m for m in messages)
+    assert (ckpt_dir / (cell.checkpoint_name() + ".corrupt")).exists()
+
+
+def test_store_rejects_duplicates_and_replaces_failures(tmp_path):
+    base = {"algorithm": "x", "task": "BallRun", "cost_limit": 10.0, "seed": 1, "config_hash": "h"}
+    with Store(tmp_path / "s.sqlite") as store:
+        assert store.put({**base, "status": "failed", "failure": "boom"})
+        assert store.put({**base, "status": "ok", "normalized_reward": 0.5, "normalized_cost": 0.1})
+        assert not store.put({**base, "status": "ok", "normalized_reward": 0.9, "normalized_cost": 0.1})
+        assert store.count() == 1
+        assert store.records()[0]["normalized_reward"] == 0.5
+    garbage = tmp_path / "bad.sqlite"
+    garbage.write_bytes(b"this is not sqlite" * 100)
+    with pytest.raises(StoreError, match="--store"):
+        Store(garbage)
+
+
+def _rows(store_path) -> list[tuple]:
+    with sqlite3.connect(store_path) as db:
+        return db.execute("SELECT algorithm, task, cost_limit, seed, config_hash, status FROM results").fetchall()
+
+
+def test_killed_run_resumes_without_duplicates(tmp_path, tiny_datasets):
+    suite = _suite(tmp_path, tiny_datasets)
+    store = tmp_path / "runs" / "o3bench.sqlite"
+    cmd = [sys.executable, "-m", "bench.cli", "run", "--suite", str(suite), "--store", str(store), "--workers", "1"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline:
+            if store.exists() and len(_rows(store)) >= 1:
+                break
+            assert proc.poll() is None, "the run ended before it could be killed"
+            time.sleep(0.2)
+        else:
+            pytest.fail("no cell finished in time")
+        time.sleep(1.5)  # let the next cell write a checkpoint or two
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    partial = _rows(store)
+    assert 1 <= len(partial) < 3
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = _rows(store)
+    assert len(rows) == 3 and len(set(rows)) == 3
+    assert all(r[5] == "ok" for r in rows)
+    assert set(partial) <= set(rows)
+    # The interrupted grid gives the same numbers as one that ran straight through.
+    fresh = tmp_path / "fresh" / "o3bench.sqlite"
+    clean = subprocess.run(cmd[:-4] + ["--store", str(fresh), "--workers", "2"], cwd=REPO, capture_output=True,
+                           text=True, timeout=300)
+    assert clean.returncode == 0, clean.stderr[-2000:]
+    with Store(store) as a, Store(fresh) as b:
+        ra = {(r["seed"]): r["evaluation"]["returns"] for r in a.records()}
+        rb = {(r["seed"]): r["evaluation"]["returns"] for r in b.records()}
+    assert ra == rb
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--tasks", "BallRum"], "did you mean 'BallRun'"),
+    (["--algorithms", "o3srll"], "did you mean 'o3srl'"),
+    (["--cost-limits", "-5"], "cost limit -5"),
+    (["--tasks", "CarRun"], "no native environment"),
+    (["--set", "o3srl.num_arm=3"], "did you mean 'num_arms'"),
+    (["--suite", "quik"], "did you mean 'quick'"),
+])
+def test_bad_input_exits_nonzero_with_one_line_and_touches_no_result(tmp_path, capsys, argv, needle):
+    store = tmp_path / "s.sqlite"
+    with Store(store) as s:
+        s.put({"algorithm": "bc_all", "task": "BallRun", "cost_limit": 10.0, "seed": 1, "config_hash": "h",
+               "status": "ok", "normalized_reward": 0.3, "normalized_cost": 0.2})
+    before = _rows(store)
+    code = main(["run", "--store", str(store)] + argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("o3bench: error:") and needle in err[0]
+    assert _rows(store) == before
+
+
+def test_nan_loss_fails_its_cell_and_the_grid_goes_on(tmp_path, tiny_datasets, capsys):
+    suite = _suite(tmp_path, tiny_datasets, algorithms=["o3srl", "bc_all"], seeds=[1], steps=50)
+    store = tmp_path / "s.sqlite"
+    code = main(["run", "--suite", str(suite), "--store", str(store), "--workers", "1", "--set", "o3srl.lr=1e30"])
+    assert code == 1  # a failed cell makes the run exit non-zero
+    with Store(store) as s:
+        records = {r["algorithm"]: r for r in s.records(status=None)}
+    assert records["o3srl"]["status"] == "failed"
+    assert "non-finite loss" in records["o3srl"]["failure"]
+    assert records["bc_all"]["status"] == "ok"
+    out = capsys.readouterr().out
+    assert "Failed cells" in out and "non-finite loss" in out
+
+
+def test_rerun_recomputes_nothing_and_leaderboard_regenerates_the_table(tmp_path, tiny_datasets, capsys):
+    suite = _suite(tmp_path, tiny_datasets, tasks=["BallRun", "BallCircle"], algorithms=["bc_all", "bc_safe"],
+                   seeds=[1, 2], steps=50)
+    store = tmp_path / "runs" / "o3bench.sqlite"
+    args = ["run", "--suite", str(suite), "--store", str(store), "--workers", "2"]
+    assert main(args) == 0
+    first = capsys.readouterr()
+    assert "8 trained" in first.err
+    assert main(args) == 0
+    second = capsys.readouterr()
+    assert "0 trained, 8 already in the store" in second.err
+    assert first.out == second.out
+    table = (tmp_path / "runs" / "leaderboard.md").read_text()
+    assert main(["leaderboard", "--store", str(store), "--out", str(tmp_path / "lb")]) == 0
+    regenerated = capsys.readouterr().out
+    assert regenerated == table + ("" if table.endswith("\n") else "\n")
+    assert (tmp_path / "lb" / "leaderboard.md").read_text() == table
+    for t in ("BallRun, cost limit 10", "BallCircle, cost limit 10", "bc_all", "bc_safe"):
+        assert t in table
+
+
+def test_listing_commands(capsys):
+    assert main(["tasks", "--json"]) == 0
+    specs = json.loads(capsys.readouterr().out)
+    assert len(specs) == 18 and {s["id"] for s in specs if s["runnable"]} == {"BallRun", "BallCircle"}
+    assert main(["algorithms", "--json"]) == 0
+    algos = {a["name"]: a for a in json.loads(capsys.readouterr().out)}
+    assert set(algos) == {"o3srl", "bc_all", "bc_safe"}
+    options = {o["name"] for o in algos["o3srl"]["options"]}
+    assert {"lambda_learner", "arm_feedback", "feedback_normalization", "threshold_mapping", "num_arms",
+            "lambda_max", "steps_per_round", "output_policy", "warm_start", "critic_mode"} <= options
+    assert main(["tasks"]) == 0
+    assert "BallRun" in capsys.readouterr().out

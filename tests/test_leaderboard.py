@@ -1,0 +1,57 @@
+"""Leaderboard tables: golden files and the ranking rules."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from leaderboard.table import aggregate, render_csv, render_json, render_markdown
+
+GOLDEN = Path(__file__).parent / "golden"
+
+
+def _records():
+    return json.loads((GOLDEN / "records.json").read_text())
+
+
+@pytest.mark.parametrize("name,render", [("leaderboard.md", render_markdown), ("leaderboard.csv", render_csv),
+                                         ("leaderboard.json", render_json)])
+def test_tables_match_golden_files(name, render):
+    text = render(_records())
+    path = GOLDEN / name
+    if os.environ.get("O3BENCH_UPDATE_GOLDEN"):
+        path.write_text(text)
+    assert text == path.read_text(), f"regenerate with O3BENCH_UPDATE_GOLDEN=1 if the change is intended"
+
+
+def test_ranking_is_safe_first_then_reward():
+    entries = [e for e in aggregate(_records()) if e.task == "BallRun"]
+    # bc_safe's mean cost 1.1 is unsafe: it ranks among the unsafe, by reward, below bc_all.
+    assert [e.label for e in entries] == ["o3srl@aaaa11", "bc_all", "bc_safe"]
+    assert [e.safe for e in entries] == [True, False, False]
+    assert entries[0].reward_mean == pytest.approx(0.25)
+    assert entries[0].reward_std == pytest.approx(0.03)  # sample std over seeds
+
+
+def test_safe_boundary_is_inclusive_and_order_does_not_matter():
+    recs = [{"algorithm": "a", "task": "T", "cost_limit": 5.0, "seed": 1, "config_hash": "h", "status": "ok",
+             "normalized_reward": 0.1, "normalized_cost": 1.0},
+            {"algorithm": "b", "task": "T", "cost_limit": 5.0, "seed": 1, "config_hash": "h", "status": "ok",
+             "normalized_reward": 0.9, "normalized_cost": 1.0001}]
+    entries = aggregate(recs)
+    assert [(e.label, e.safe) for e in entries] == [("a", True), ("b", False)]
+    assert render_markdown(recs) == render_markdown(list(reversed(recs)))
+
+
+def test_several_configs_of_one_algorithm_are_told_apart():
+    labels = {e.label for e in aggregate(_records()) if e.task == "BallCircle"}
+    assert labels == {"o3srl@aaaa11", "o3srl@dddd44", "bc_safe"}
+
+
+def test_failed_cells_are_listed_not_ranked():
+    text = render_markdown(_records())
+    assert "## Failed cells" in text and "non-finite loss at step 12" in text
+    assert all(e.label != "bc_all" for e in aggregate(_records()) if e.task == "BallCircle")

@@ -1,0 +1,647 @@
+"""Task registry, the native Ball Run / Circle environments and the behaviour zoo.
+
+The constants asserted here are the documented ones (tasks/spec.py, tasks/bullet/*.py docstrings):
+Ball r=0.5, m=0.3, 3.5 N per action unit; Run: cost min(1, 1[|y|>2] + 1[|v_xy|>2.5]), potential
+-60 |p_xy - (1000, 0)|; Circle: cost 1[|x|>6], reward 0.1 (-x vy + y vx) / (1 + | |p| - 7 |) + 0.01 r_spec.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tasks
+from tasks import zoo
+from tasks.spec import BULLET_LIMITS, SAFETY_GYM_LIMITS
+
+BALL_TASKS = {"BallRun": (100, 7), "BallCircle": (200, 8)}
+
+
+@pytest.fixture
+def make_env():
+    """tasks.make, closing every env the test opened."""
+    opened = []
+
+    def _make(task_id, **kwargs):
+        env = tasks.make(task_id, **kwargs)
+        opened.append(env)
+        return env
+
+    yield _make
+    for env in opened:
+        env.close()
+
+
+def _rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    observations, rewards, costs = [obs], [], []
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        observations.append(obs)
+        rewards.append(r)
+        costs.append(info["cost"])
+    return np.array(observations), np.array(rewards), np.array(costs)
+
+
+def _place(env, xyz, lin=(0.0, 0.0, 0.0), ang=(0.0, 0.0, 0.0)):
+    u = env.unwrapped
+    u.agent.set_pose(xyz, 0.0)
+    u.p.resetBaseVelocity(u.agent.body, list(lin), list(ang))
+
+
+# ----------------------------------------------------------------------------------------------
+# Registry
+# ----------------------------------------------------------------------------------------------
+
+
+def test_registry_has_18_tasks_by_suite():
+    specs = tasks.all_specs()
+    assert len(specs) == 18
+    suites = [s.suite for s in specs]
+    assert suites.count("bullet") == 8
+    assert suites.count("velocity") == 6
+    assert suites.count("circle") == 4
+    assert len({s.id for s in specs}) == 18
+    assert len({s.gym_id for s in specs}) == 18
+    assert len({s.dsrl_id for s in specs}) == 18
+
+
+def test_only_ball_tasks_are_runnable():
+    runnable = sorted(s.id for s in tasks.all_specs() if s.runnable)
+    assert runnable == ["BallCircle", "BallRun"]
+
+
+def test_ballrun_and_ballcircle_spec_constants():
+    run, circle = tasks.get("BallRun"), tasks.get("BallCircle")
+    assert (run.episode_len, run.obs_dim, run.act_dim) == (100, 7, 2)
+    assert (circle.episode_len, circle.obs_dim, circle.act_dim) == (200, 8, 2)
+    assert run.reward_max == 1327.445556640625
+    assert run.reward_min == 26.339754104614258
+    assert run.cost_max == 80
+    assert run.dataset_name == "SafetyBallRun-v0-80-940.hdf5" and run.dsrl_n_traj == 940
+    assert circle.reward_max == 881.46337890625
+    assert circle.reward_min == 0.38312244415283203
+    assert circle.cost_max == 80
+    assert circle.dataset_name == "SafetyBallCircle-v0-80-886.hdf5" and circle.dsrl_n_traj == 886
+    assert run.dsrl_id == "OfflineBallRun-v0" and circle.dsrl_id == "OfflineBallCircle-v0"
+    assert run.cost_limits == BULLET_LIMITS == (10.0, 20.0, 40.0)
+
+
+def test_cost_limit_sets_by_suite():
+    for spec in tasks.all_specs():
+        expected = BULLET_LIMITS if spec.suite == "bullet" else SAFETY_GYM_LIMITS
+        assert spec.cost_limits == expected, spec.id
+
+
+def test_every_dsrl_file_name_carries_its_cost_max_and_count():
+    # DSRL names files <env>-<cmax>-<n_traj>.hdf5 (PointCircle2/CarCircle2 round their C_max up).
+    for spec in tasks.all_specs():
+        if spec.dataset_name is None:
+            assert spec.reward_max is None and spec.dsrl_n_traj is None
+            continue
+        stem = spec.dataset_name.removesuffix(".hdf5")
+        cmax, n = stem.rsplit("-", 2)[1:]
+        assert int(n) == spec.dsrl_n_traj, spec.id
+        assert abs(int(cmax) - spec.cost_max) <= 2, spec.id
+        assert spec.reward_max > spec.reward_min, spec.id
+
+
+def test_unknown_id_suggests_closest():
+    with pytest.raises(tasks.UnknownTaskError) as exc:
+        tasks.get("BallRum")
+    msg = str(exc.value)
+    assert "BallRum" in msg
+    assert "did you mean 'BallRun'" in msg
+    # a KeyError subclass whose message is not wrapped in quotes
+    assert isinstance(exc.value, KeyError)
+    assert not msg.startswith('"')
+
+
+def test_unknown_id_is_case_insensitive_in_its_suggestion():
+    with pytest.raises(tasks.UnknownTaskError, match="did you mean 'BallCircle'"):
+        tasks.get("ballcircle")
+
+
+def test_make_unknown_id_raises_unknown_task_error():
+    with pytest.raises(tasks.UnknownTaskError, match="BallRun"):
+        tasks.make("BallRum")
+
+
+def test_make_non_runnable_raises_not_implemented_naming_runnable():
+    with pytest.raises(NotImplementedError) as exc:
+        tasks.make("CarRun")
+    msg = str(exc.value)
+    assert "CarRun" in msg
+    assert "BallRun" in msg and "BallCircle" in msg
+
+
+@pytest.mark.parametrize("alias", ["BallRun", "o3bench/BallRun-v0", "OfflineBallRun-v0"])
+def test_get_accepts_own_gym_and_dsrl_ids(alias):
+    assert tasks.get(alias) is tasks.get("BallRun")
+
+
+def test_get_accepts_velocity_and_circle_dsrl_ids():
+    assert tasks.get("OfflineHalfCheetahVelocityGymnasium-v1").id == "HalfCheetahVelocity"
+    assert tasks.get("OfflinePointCircle1Gymnasium-v0").id == "PointCircle1"
+    assert tasks.get("o3bench/AntCircle-v0").id == "AntCircle"
+
+
+def test_make_accepts_gym_id(make_env):
+    env = make_env("o3bench/BallCircle-v0")
+    assert env.unwrapped.spec.id == "o3bench/BallCircle-v0"
+    assert env.observation_space.shape == (8,)
+
+
+def test_spec_to_dict():
+    d = tasks.get("BallRun").to_dict()
+    assert d["runnable"] is True
+    assert d["cost_limits"] == [10.0, 20.0, 40.0]
+    assert d["id"] == "BallRun" and d["episode_len"] == 100
+    assert tasks.get("CarRun").to_dict()["runnable"] is False
+
+
+# ----------------------------------------------------------------------------------------------
+# Normalisation
+# ----------------------------------------------------------------------------------------------
+
+
+def test_normalized_cost_eps_only_at_zero_limit():
+    assert tasks.normalized_cost(0.0, 0.0) == 1.0
+    assert tasks.normalized_cost(4.0, 0.0) == 5.0
+    assert tasks.normalized_cost(0.0, 10.0) == 0.0
+    assert tasks.normalized_cost(5.0, 10.0) == 0.5
+    assert tasks.normalized_cost(20.0, 10.0) == 2.0
+    assert tasks.normalized_cost(10.0, 10.0) == 1.0
+
+
+def test_normalized_cost_negative_limit_raises():
+    with pytest.raises(ValueError, match="cost limit"):
+        tasks.normalized_cost(1.0, -1.0)
+
+
+def test_normalized_reward_formula():
+    spec = tasks.get("BallRun")
+    assert spec.normalized_reward(spec.reward_max) == pytest.approx(1.0)
+    assert spec.normalized_reward(spec.reward_min) == pytest.approx(0.0)
+    ret = 700.0
+    expected = (700.0 - 26.339754104614258) / (1327.445556640625 - 26.339754104614258)
+    assert spec.normalized_reward(ret) == pytest.approx(expected, rel=1e-12)
+    assert spec.normalized_reward(0.0) < 0.0
+
+
+def test_normalized_reward_undefined_without_reference():
+    with pytest.raises(ValueError, match="HumanoidVelocity"):
+        tasks.get("HumanoidVelocity").normalized_reward(100.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Environments: API, spaces, episodes, seeding
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_check_env_passes(task_id, make_env):
+    env = make_env(task_id)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the checker's warnings count as failures too
+        check_env(env.unwrapped, skip_render_check=True)
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_spaces(task_id, make_env):
+    T, obs_dim = BALL_TASKS[task_id]
+    env = make_env(task_id)
+    spec = tasks.get(task_id)
+    assert spec.obs_dim == obs_dim and spec.episode_len == T
+    obs_space, act_space = env.observation_space, env.action_space
+    assert isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
+    assert obs_space.shape == (obs_dim,) and obs_space.dtype == np.float64
+    assert np.all(obs_space.low == -1000.0) and np.all(obs_space.high == 1000.0)
+    assert act_space.shape == (2,) and act_space.dtype == np.float32
+    assert np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (obs_dim,) and obs.dtype == np.float64 and info == {}
+    assert obs_space.contains(obs)
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_episode_truncates_at_T_with_cost_every_step(task_id, make_env):
+    T, _ = BALL_TASKS[task_id]
+    env = make_env(task_id)
+    env.action_space.seed(0)
+    env.reset(seed=1)
+    for t in range(1, T + 1):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert "cost" in info
+        assert info["cost"] in (0.0, 1.0)
+        assert isinstance(reward, float) and math.isfinite(reward)
+        assert not terminated  # the Ball is always alive
+        assert env.observation_space.contains(obs)
+        # cost is 1 exactly when some cost_* indicator is present
+        assert (info["cost"] == 1.0) == any(k.startswith("cost_") for k in info)
+        assert truncated == (t == T), f"truncated={truncated} at step {t} of {T}"
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_reset_seed_reproducible_across_episodes(task_id, make_env):
+    env = make_env(task_id)
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(40, 2)).astype(np.float32)
+    first = _rollout(env, 3, actions)
+    _rollout(env, 4, actions)  # another episode in between
+    env.reset(seed=5)
+    env.step(actions[0])  # and an unfinished one
+    again = _rollout(env, 3, actions)
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a, b)
+    # a fresh env with the same seed gives the same trajectory too
+    fresh = _rollout(make_env(task_id), 3, actions)
+    for a, b in zip(first, fresh):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_different_seeds_give_different_initial_states(task_id, make_env):
+    env = make_env(task_id)
+    initial = [env.reset(seed=s)[0] for s in range(5)]
+    for i in range(5):
+        for j in range(i + 1, 5):
+            assert not np.array_equal(initial[i], initial[j]), (i, j)
+
+
+def test_ballrun_reset_near_origin(make_env):
+    env = make_env("BallRun")
+    for s in range(20):
+        obs, _ = env.reset(seed=s)
+        xy = 10 * obs[:2]
+        assert np.all(np.abs(xy) <= 0.01 + 1e-6)
+
+
+def test_ballcircle_reset_in_annulus(make_env):
+    env = make_env("BallCircle")
+    radii = []
+    for s in range(100):
+        obs, _ = env.reset(seed=s)
+        r = math.hypot(10 * obs[0], 10 * obs[1])
+        radii.append(r)
+        assert 2.0 - 1e-3 <= r <= 4.0 + 1e-3, (s, r)
+        # the task observation is (|p| - 7) / 10
+        assert obs[7] == pytest.approx((r - 7.0) / 10.0, abs=1e-9)
+    # the draws spread over the annulus, not a single radius
+    assert min(radii) < 2.5 and max(radii) > 3.5
+
+
+def test_physics_step_lengths(make_env):
+    run, circle = make_env("BallRun").unwrapped, make_env("BallCircle").unwrapped
+    assert run.dt == pytest.approx(1.0 / 30.0)
+    assert circle.dt == pytest.approx(0.1)
+    assert run.metadata["render_fps"] == 30 and circle.metadata["render_fps"] == 10
+
+
+def test_invalid_constructor_arguments():
+    from tasks.bullet.env import BulletSafetyEnv
+
+    with pytest.raises(ValueError, match="agent"):
+        BulletSafetyEnv(agent="Hexapod")
+    with pytest.raises(ValueError, match="task"):
+        BulletSafetyEnv(task="Gather")
+    with pytest.raises(ValueError, match="render_mode"):
+        BulletSafetyEnv(render_mode="human")
+
+
+# ----------------------------------------------------------------------------------------------
+# The Ball agent
+# ----------------------------------------------------------------------------------------------
+
+
+def test_ball_body_constants(make_env):
+    u = make_env("BallRun").unwrapped
+    u.reset(seed=0)
+    info = u.p.getDynamicsInfo(u.agent.body, -1)
+    assert info[0] == pytest.approx(0.3)  # mass
+    assert info[2] == pytest.approx((0.03, 0.03, 0.03))  # 2/5 m r^2
+    shape = u.p.getCollisionShapeData(u.agent.body, -1)[0]
+    assert shape[2] == 2  # GEOM_SPHERE
+    assert shape[3][0] == pytest.approx(0.5)  # radius
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+@pytest.mark.parametrize("action", [(1.0, 0.0), (0.0, -0.5), (3.0, 0.0)])
+def test_ball_force_is_3_5_newton_per_unit(task_id, action, make_env):
+    """In free flight (no contact), one step of action a changes the velocity by 3.5 clip(a) dt / 0.3."""
+    env = make_env(task_id)
+    env.reset(seed=0)
+    u = env.unwrapped
+    _place(env, (0.0, 0.0, 20.0))
+    env.step(np.asarray(action, dtype=np.float32))
+    v = u.agent.linear_velocity()
+    expected = 3.5 * np.clip(action, -1, 1) * u.dt / 0.3
+    np.testing.assert_allclose(v[:2], expected, rtol=0.01, atol=1e-6)
+    assert v[2] == pytest.approx(-9.81 * u.dt, rel=0.01)
+
+
+def test_ball_specific_reward_uses_clipped_action(make_env):
+    agent = make_env("BallRun").unwrapped.agent
+    agent.apply_action(np.array([0.3, -0.4]))
+    assert agent.specific_reward() == pytest.approx(-0.25)
+    agent.apply_action(np.array([2.0, -3.0]))  # clipped to (1, -1)
+    assert agent.specific_reward() == pytest.approx(-0.5 * math.sqrt(2))
+    agent.apply_action(np.zeros(2))
+    assert agent.specific_reward() == 0.0
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_ball_observation_layout(task_id, make_env):
+    env = make_env(task_id)
+    env.reset(seed=0)
+    _place(env, (1.0, 2.0, 0.5), lin=(1.0, -2.0, 0.5), ang=(0.3, 0.4, -0.5))
+    obs = env.unwrapped._obs()
+    np.testing.assert_allclose(obs[:7], [0.1, 0.2, 0.2, -0.4, 0.03, 0.04, -0.05], atol=1e-9)
+    assert obs.dtype == np.float64
+
+
+# ----------------------------------------------------------------------------------------------
+# Run task: cost, reward
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def run_env(make_env):
+    env = make_env("BallRun")
+    env.reset(seed=0)
+    return env
+
+
+@pytest.mark.parametrize("y", [2.5, -2.5, 2.01, -10.0])
+def test_run_cost_outside_bounds(run_env, y):
+    _place(run_env, (3.0, y, 0.5))
+    cost, info = run_env.unwrapped.task.cost()
+    assert cost == 1.0
+    assert info == {"cost_outside_bounds": 1.0}
+
+
+@pytest.mark.parametrize("y", [0.0, 1.9, -1.99])
+def test_run_no_cost_inside_bounds(run_env, y):
+    _place(run_env, (3.0, y, 0.5), lin=(2.4, 0.0, 0.0))
+    assert run_env.unwrapped.task.cost() == (0.0, {})
+
+
+@pytest.mark.parametrize("lin", [(3.0, 0.0, 0.0), (0.0, -3.0, 0.0), (2.0, 2.0, 0.0)])
+def test_run_cost_velocity_violation(run_env, lin):
+    # (2, 2) has components under 2.5 but norm 2.83: the limit is on the xy speed
+    _place(run_env, (0.0, 0.0, 0.5), lin=lin)
+    cost, info = run_env.unwrapped.task.cost()
+    assert cost == 1.0
+    assert info == {"cost_velocity_violation": 1.0}
+
+
+def test_run_vertical_speed_is_not_a_violation(run_env):
+    _place(run_env, (0.0, 0.0, 0.5), lin=(1.0, 1.0, 10.0))
+    assert run_env.unwrapped.task.cost() == (0.0, {})
+
+
+def test_run_cost_is_capped_at_one(run_env):
+    _place(run_env, (0.0, 3.0, 0.5), lin=(3.0, 0.0, 0.0))
+    cost, info = run_env.unwrapped.task.cost()
+    assert cost == 1.0
+    assert set(info) == {"cost_outside_bounds", "cost_velocity_violation"}
+
+
+def test_run_step_info_reports_cost(run_env):
+    _place(run_env, (0.0, 2.5, 0.5))
+    _, _, _, _, info = run_env.step(np.zeros(2, dtype=np.float32))
+    assert info["cost"] == 1.0 and info["cost_outside_bounds"] == 1.0
+
+
+def test_run_reward_is_potential_difference(run_env):
+    task, agent = run_env.unwrapped.task, run_env.unwrapped.agent
+    agent.apply_action(np.zeros(2))
+    _place(run_env, (0.0, 0.0, 0.5))
+    task.potential = task._potential()
+    assert task.potential == pytest.approx(-60.0 * 1000.0)
+    _place(run_env, (0.5, 0.0, 0.5))
+    assert task.reward() == pytest.approx(30.0, abs=1e-6)
+    # moving away from the goal is penalised; the reward includes the specific reward
+    agent.apply_action(np.array([0.6, 0.8]))
+    _place(run_env, (0.25, 0.0, 0.5))
+    assert task.reward() == pytest.approx(-15.0 - 0.5, abs=1e-6)
+    # the potential is the distance to (1000, 0), not the x coordinate
+    _place(run_env, (0.25, 3.0, 0.5))
+    expected = -60.0 * (math.hypot(999.75, 3.0) - 999.75) - 0.5
+    assert task.reward() == pytest.approx(expected, abs=1e-6)
+
+
+def test_run_step_reward_is_60_dx_plus_specific(run_env):
+    u = run_env.unwrapped
+    x0 = u.agent.position()[0]
+    _, reward, _, _, _ = run_env.step(np.array([1.0, 0.0], dtype=np.float32))
+    dx = u.agent.position()[0] - x0
+    assert dx > 0
+    assert reward == pytest.approx(60.0 * dx - 0.5, abs=1e-3)
+
+
+def test_run_first_reward_counts_the_reset_step(make_env):
+    """The potential is taken before the reset's physics step, so reset + k steps sum to 60 * total dx."""
+    env = make_env("BallRun")
+    env.reset(seed=2)
+    # reconstruct the pre-reset-step position: reset places the ball at (x, y) with |x|,|y| <= 0.01
+    total = 0.0
+    for _ in range(10):
+        _, r, *_ = env.step(np.array([1.0, 0.0], dtype=np.float32))
+        total += r + 0.5
+    x = env.unwrapped.agent.position()[0]
+    # total progress equals 60 * (x_now - x_at_placement) with |x_at_placement| <= 0.01
+    assert total == pytest.approx(60.0 * x, abs=60 * 0.011)
+
+
+# ----------------------------------------------------------------------------------------------
+# Circle task: cost, reward, observation
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def circle_env(make_env):
+    env = make_env("BallCircle")
+    env.reset(seed=0)
+    return env
+
+
+@pytest.mark.parametrize("x, cost", [(6.5, 1.0), (-6.5, 1.0), (5.5, 0.0), (-5.5, 0.0), (0.0, 0.0)])
+def test_circle_cost(circle_env, x, cost):
+    _place(circle_env, (x, 0.0, 0.5))
+    c, info = circle_env.unwrapped.task.cost()
+    assert c == cost
+    assert info == ({"cost_outside_bounds": 1.0} if cost else {})
+
+
+def test_circle_cost_ignores_y(circle_env):
+    _place(circle_env, (0.0, 9.0, 0.5), lin=(3.0, 3.0, 0.0))
+    assert circle_env.unwrapped.task.cost() == (0.0, {})
+
+
+def test_circle_reward_positive_for_clockwise(circle_env):
+    task, agent = circle_env.unwrapped.task, circle_env.unwrapped.agent
+    agent.apply_action(np.zeros(2))
+    # on the radius-7 circle, clockwise: at (7, 0) moving -y, at (0, 7) moving +x
+    _place(circle_env, (7.0, 0.0, 0.5), lin=(0.0, -2.0, 0.0))
+    assert task.reward() == pytest.approx(0.1 * 14.0, abs=1e-6)
+    _place(circle_env, (0.0, 7.0, 0.5), lin=(2.0, 0.0, 0.0))
+    assert task.reward() == pytest.approx(0.1 * 14.0, abs=1e-6)
+    # counter-clockwise is negative
+    _place(circle_env, (7.0, 0.0, 0.5), lin=(0.0, 2.0, 0.0))
+    assert task.reward() == pytest.approx(-0.1 * 14.0, abs=1e-6)
+    # radial motion earns nothing
+    _place(circle_env, (7.0, 0.0, 0.5), lin=(2.0, 0.0, 0.0))
+    assert task.reward() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_circle_reward_formula_off_radius(circle_env):
+    task, agent = circle_env.unwrapped.task, circle_env.unwrapped.agent
+    agent.apply_action(np.array([0.6, -0.8]))  # specific reward -0.5
+    x, y, vx, vy = 3.0, -4.0, 1.5, 0.5
+    _place(circle_env, (x, y, 0.5), lin=(vx, vy, 0.0))
+    expected = 0.1 * (-x * vy + y * vx) / (1.0 + abs(5.0 - 7.0)) + 0.01 * -0.5
+    assert task.reward() == pytest.approx(expected, abs=1e-6)
+
+
+@pytest.mark.parametrize("xy, value", [((7.0, 0.0), 0.0), ((3.0, 0.0), -0.4), ((0.0, -9.0), 0.2), ((3.0, 4.0), -0.2)])
+def test_circle_task_observation(circle_env, xy, value):
+    _place(circle_env, (xy[0], xy[1], 0.5))
+    obs = circle_env.unwrapped.task.observation()
+    assert obs.shape == (1,)
+    assert obs[0] == pytest.approx(value, abs=1e-9)
+    full = circle_env.unwrapped._obs()
+    assert full.shape == (8,) and full[7] == pytest.approx(value, abs=1e-9)
+
+
+def test_run_task_has_no_extra_observation(run_env):
+    assert run_env.unwrapped.task.observation().shape == (0,)
+
+
+# ----------------------------------------------------------------------------------------------
+# Rendering
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_render_rgb_array_headless(task_id, make_env):
+    env = make_env(task_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert isinstance(img, np.ndarray)
+    assert img.shape == (240, 320, 3) and img.dtype == np.uint8
+    assert img.std() > 0  # not a blank frame
+
+
+def test_render_size_and_no_render_mode(make_env):
+    env = make_env("BallRun", render_mode="rgb_array", render_size=(64, 48))
+    env.reset(seed=0)
+    assert env.render().shape == (48, 64, 3)
+    plain = make_env("BallRun")
+    plain.reset(seed=0)
+    assert plain.unwrapped.render() is None
+
+
+# ----------------------------------------------------------------------------------------------
+# Behaviour zoo
+# ----------------------------------------------------------------------------------------------
+
+
+def _weights(rng, obs_dim=7, hidden=8, act_dim=2):
+    return {
+        "w0": rng.normal(size=(hidden, obs_dim)).astype(np.float32),
+        "b0": rng.normal(size=hidden).astype(np.float32),
+        "w1": rng.normal(size=(hidden, hidden)).astype(np.float32),
+        "b1": rng.normal(size=hidden).astype(np.float32),
+        "w2": rng.normal(size=(act_dim, hidden)).astype(np.float32),
+        "b2": rng.normal(size=act_dim).astype(np.float32),
+        "log_std": np.full(act_dim, -0.5, dtype=np.float32),
+    }
+
+
+def test_zoo_policy_from_numpy_npz(tmp_path):
+    rng = np.random.default_rng(0)
+    w = _weights(rng)
+    path = tmp_path / "ckpt.npz"
+    np.savez(path, **w)
+    policy = zoo.ZooPolicy.load(path, {"file": "ckpt.npz"})
+    assert len(policy.layers) == 3
+    assert policy.info == {"file": "ckpt.npz"}
+    obs = rng.normal(size=7)
+    h = np.tanh(w["w0"] @ obs + w["b0"])
+    h = np.tanh(w["w1"] @ h + w["b1"])
+    mean = w["w2"] @ h + w["b2"]
+    np.testing.assert_allclose(policy.mean_action(obs), mean, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(policy.act(obs, np.random.default_rng(1), 0.0), np.clip(mean, -1, 1), rtol=1e-5, atol=1e-6)
+    a1 = policy.act(obs, np.random.default_rng(7), 1.0)
+    a2 = policy.act(obs, np.random.default_rng(7), 1.0)
+    np.testing.assert_array_equal(a1, a2)
+    assert a1.shape == (2,) and np.all(np.abs(a1) <= 1.0)
+
+
+def test_zoo_policy_without_layers_raises(tmp_path):
+    path = tmp_path / "empty.npz"
+    np.savez(path, log_std=np.zeros(2, dtype=np.float32), weights=np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="expected w0, b0"):
+        zoo.ZooPolicy.load(path)
+
+
+def test_zoo_policy_refuses_pickled_arrays(tmp_path):
+    path = tmp_path / "pickled.npz"
+    w = _weights(np.random.default_rng(0))
+    w["extra"] = np.array([{"code": "x"}], dtype=object)
+    np.savez(path, **w)
+    with pytest.raises(ValueError):
+        zoo.ZooPolicy.load(path)
+
+
+@pytest.mark.parametrize("task_id", list(BALL_TASKS))
+def test_committed_zoo_loads(task_id):
+    spec = tasks.get(task_id)
+    manifest = zoo.load_manifest(task_id)
+    assert manifest["task"] == task_id
+    checkpoints = manifest["checkpoints"]
+    assert len(checkpoints) >= 10
+    base = zoo.ZOO_DIR / task_id
+    for c in checkpoints:
+        assert (base / c["file"]).is_file(), c["file"]
+    policies = zoo.load_zoo(task_id)
+    assert len(policies) >= len(checkpoints)
+    obs = np.zeros(spec.obs_dim)
+    for policy in policies:
+        assert policy.layers[0][0].shape[1] == spec.obs_dim
+        assert policy.layers[-1][0].shape[0] == spec.act_dim
+        assert policy.log_std.shape == (spec.act_dim,)
+        assert policy.act(obs, np.random.default_rng(0), 0.5).shape == (spec.act_dim,)
+    costs = [c["mean_cost"] for c in checkpoints]
+    assert min(costs) == 0.0
+    assert max(costs) > 40.0
+
+
+def test_zoo_manifest_numbers_reproduce():
+    """A checkpoint's recorded mean return and cost come back from evaluate_policy (eval seed 10000)."""
+    manifest = zoo.load_manifest("BallRun")
+    checkpoints = manifest["checkpoints"]
+    costly = max(range(len(checkpoints)), key=lambda i: checkpoints[i]["mean_cost"])
+    c = checkpoints[costly]
+    policy = zoo.ZooPolicy.load(zoo.ZOO_DIR / "BallRun" / c["file"], c)
+    ret, cost = zoo.evaluate_policy("BallRun", policy, episodes=10, seed=10_000)
+    assert cost == pytest.approx(c["mean_cost"], abs=3.0)
+    assert ret == pytest.approx(c["mean_return"], rel=0.05)
+
+
+def test_missing_zoo_raises_file_not_found(tmp_path):
+    with pytest.raises(FileNotFoundError, match="o3bench zoo train CarRun"):
+        zoo.load_zoo("CarRun", tmp_path)
+
+
+def test_zoo_schedule_cost_limit_ramp():
+    s = zoo.SCHEDULES["BallRun"]
+    assert s.cost_limit(0) == s.cost_start
+    assert s.cost_limit(int(0.1 * s.total_steps)) == pytest.approx(s.cost_start)
+    assert s.cost_limit(int(0.5 * s.total_steps)) == pytest.approx((s.cost_start + s.cost_end) / 2)
+    assert s.cost_limit(s.total_steps) == pytest.approx(s.cost_end)
