@@ -13,12 +13,14 @@ from tasks.spec import closest
 
 REGISTRY: dict[str, str] = {
     "o3srl": "algorithms.o3srl:O3SRL",
+    "fixed_lambda": "algorithms.o3srl:FixedLambda",
     "bc_all": "algorithms.bc:BCAll",
     "bc_safe": "algorithms.bc:BCSafe",
 }
 
 DESCRIPTIONS = {
     "o3srl": "O3SRL (NeurIPS 2025): EXP3 over K Lagrange multipliers around a TD3+BC oracle",
+    "fixed_lambda": "O3SRL's oracle with one fixed multiplier (arm fixed_arm of the grid) for the whole run",
     "bc_all": "behaviour cloning on every transition (OSRL BC-All)",
     "bc_safe": "behaviour cloning on trajectories with cost <= limit (OSRL BC-Safe)",
 }

@@ -42,7 +42,7 @@ OUTPUTS = ("last_iterate", "uniform_mixture")
 
 @dataclass
 class O3SRLConfig(BaseConfig):
-    oracle: str = doc("offline RL oracle: td3bc", "td3bc")
+    oracle: str = doc("offline RL oracle: td3bc or iql", "td3bc")
     lambda_learner: str = doc("lambda-player: exp3 (bandit over arms), hedge (full information over arms, needs "
                               "split_critics feedback), ogd (projected gradient on continuous lambda), fixed "
                               "(one arm, the fixed-lambda baseline)", "exp3")
@@ -55,7 +55,9 @@ class O3SRLConfig(BaseConfig):
                                       "(clip only)", "running_minmax")
     lambda_max: float = doc("C: the arms span [0, C]", 5.0)
     num_arms: int = doc("K: number of lambda arms", 5)
-    grid: str = doc("arm placement: uniform", "uniform")
+    grid: str = doc("arm placement: uniform on [0, C], or adaptive (uniform, then every grid_zoom_every "
+                    "rounds the grid halves its width around the most probable arm and EXP3 restarts)", "uniform")
+    grid_zoom_every: int = doc("rounds between zooms of the adaptive grid (0: five zooms over the run)", 0)
     fixed_arm: int = doc("arm index played when lambda_learner = fixed", 0)
     eta: str = doc("EXP3/Hedge learning rate: 'theory' = sqrt(2 ln K / (K R)), 'theory_half' = "
                    "sqrt(ln K / (K R)) with R rounds, or a number", "theory")
@@ -80,6 +82,8 @@ class O3SRLConfig(BaseConfig):
     noise_clip: float = doc("TD3 target noise clip", 0.5)
     policy_freq: int = doc("TD3 actor update period", 2)
     alpha: float = doc("TD3+BC alpha", 2.5)
+    expectile: float = doc("IQL expectile", 0.7)
+    beta: float = doc("IQL inverse temperature", 3.0)
 
     def validate(self) -> None:
         super().validate()
@@ -89,7 +93,7 @@ class O3SRLConfig(BaseConfig):
                                      ("threshold_mapping", self.threshold_mapping, THRESHOLDS),
                                      ("output_policy", self.output_policy, OUTPUTS),
                                      ("critic_mode", self.critic_mode, ("single", "separate")),
-                                     ("grid", self.grid, ("uniform",)), ("oracle", self.oracle, tuple(ORACLES))):
+                                     ("grid", self.grid, ("uniform", "adaptive")), ("oracle", self.oracle, tuple(ORACLES))):
             if value not in allowed:
                 raise ValueError(f"o3srl: {name} = {value!r} is not one of {', '.join(allowed)}")
         if self.num_arms < 1 or self.lambda_max < 0:
@@ -118,6 +122,8 @@ def per_step_threshold(kappa: float, gamma: float, horizon: int, mapping: str) -
 
 
 class O3SRL(Algorithm):
+    """See the module docstring; the config's switches are listed by ``o3bench algorithms --json``."""
+
     name = "o3srl"
     Config = O3SRLConfig
 
@@ -127,6 +133,8 @@ class O3SRL(Algorithm):
         # 1. The arms: K multipliers on [0, C].
         self.arms = np.linspace(0.0, cfg.lambda_max, cfg.num_arms) if cfg.num_arms > 1 else np.array([cfg.lambda_max])
         self.rounds = max(1, cfg.total_steps // cfg.steps_per_round)
+        self.zoom_every = cfg.grid_zoom_every or max(1, self.rounds // 6)
+        self.grid_history: list[list[float]] = [self.arms.tolist()]
         eta = theory_eta(cfg.num_arms, self.rounds, cfg.eta) if cfg.eta in ("theory", "theory_half") else float(cfg.eta)
         self.bandit = Exp3(cfg.num_arms, eta, cfg.exploration)
         self.threshold = per_step_threshold(ctx.cost_limit, cfg.gamma, ctx.episode_len, cfg.threshold_mapping)
@@ -153,7 +161,7 @@ class O3SRL(Algorithm):
         self.oracle = ORACLES[cfg.oracle](
             self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator, mean, std, hidden=cfg.hidden,
             lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, policy_noise=cfg.policy_noise, noise_clip=cfg.noise_clip,
-            policy_freq=cfg.policy_freq, alpha=cfg.alpha)
+            policy_freq=cfg.policy_freq, alpha=cfg.alpha, expectile=cfg.expectile, beta=cfg.beta)
         r = data.rewards.numpy() * cfg.reward_scale
         self.reward_step_range = (float(r.min()), float(r.max()))
         if cfg.lambda_learner not in ("fixed", "ogd"):
@@ -250,10 +258,21 @@ class O3SRL(Algorithm):
             "feedback": float(loss[played]),
         })
         self.round_index += 1
+        if cfg.grid == "adaptive" and self.round_index % self.zoom_every == 0 and len(self.arms) > 1:
+            self._zoom()
         if cfg.lambda_learner in ("exp3", "hedge"):
             self.arm = self.bandit.draw(self.generator)
             self.lam = float(self.arms[self.arm])
         return {"feedback": float(loss[played]), "arm": float(played)}
+
+    def _zoom(self) -> None:
+        """Adaptive grid (reconstruction): halve the grid's width around the most probable arm."""
+        centre = float(self.arms[int(np.argmax(self.bandit.probabilities()))])
+        width = (self.arms[-1] - self.arms[0]) / 2.0
+        lo = min(max(0.0, centre - width / 2.0), self.config.lambda_max - width)
+        self.arms = np.linspace(lo, lo + width, len(self.arms))
+        self.bandit.log_w[:] = 0.0
+        self.grid_history.append(self.arms.tolist())
 
     # -- 4. the deployed policy -----------------------------------------------------------------
     def _store_snapshot(self) -> None:
@@ -283,7 +302,8 @@ class O3SRL(Algorithm):
 
     def extra_state(self) -> dict:
         return {
-            "bandit": self.bandit.state(), "arm": self.arm, "lam": self.lam, "round_index": self.round_index,
+            "bandit": self.bandit.state(), "arm": self.arm, "arms": torch.as_tensor(self.arms),
+            "grid_history": self.grid_history, "lam": self.lam, "round_index": self.round_index,
             "feedback_bounds": [self.feedback_lo, self.feedback_hi], "oracle_updates": self.oracle.updates,
             "obs_mean": self.oracle.obs_mean, "obs_std": self.oracle.obs_std,
             "round_log": self.round_log, "snapshots": self.snapshots,
@@ -291,6 +311,8 @@ class O3SRL(Algorithm):
 
     def load_extra_state(self, state: dict) -> None:
         self.bandit.load(state["bandit"])
+        self.arms = np.asarray(state["arms"], dtype=np.float64)
+        self.grid_history = [list(map(float, g)) for g in state["grid_history"]]
         self.arm, self.lam, self.round_index = int(state["arm"]), float(state["lam"]), int(state["round_index"])
         self.feedback_lo, self.feedback_hi = (float(x) for x in state["feedback_bounds"])
         self.oracle.updates = int(state["oracle_updates"])
@@ -302,8 +324,10 @@ class O3SRL(Algorithm):
         log = self.round_log
         stride = max(1, len(log) // 500)  # keep the stored log small: at most ~500 rounds
         played = np.bincount([r["arm"] for r in log], minlength=len(self.arms)) if log else np.zeros(len(self.arms))
+        # (with the adaptive grid an index names a different lambda after each zoom)
         return {
             "arms": [float(a) for a in self.arms],
+            "grid_history": self.grid_history,
             "threshold_per_step": self.threshold,
             "kappa_discounted": self.kappa_disc,
             "eta": self.bandit.eta,
@@ -313,3 +337,21 @@ class O3SRL(Algorithm):
             "arm_play_fraction": [float(x) for x in played / max(1, played.sum())],
             "round_log": log[::stride],
         }
+
+
+@dataclass
+class FixedLambdaConfig(O3SRLConfig):
+    lambda_learner: str = doc("always 'fixed' for this baseline", "fixed")
+
+
+class FixedLambda(O3SRL):
+    """The O3SRL oracle trained with one fixed multiplier, arms[fixed_arm], for the whole run (the
+    rebuttal's fixed-lambda arms): measures what the bandit adds."""
+
+    name = "fixed_lambda"
+    Config = FixedLambdaConfig
+
+    def __init__(self, config: FixedLambdaConfig, ctx: TaskContext, seed: int) -> None:
+        if config.lambda_learner != "fixed":
+            raise ValueError("fixed_lambda: lambda_learner must stay 'fixed'; use o3srl for the others")
+        super().__init__(config, ctx, seed)

@@ -42,6 +42,11 @@ class Cell:
     dataset_seed: int = 0
     suite: str | None = None
     checkpoint_every: int = 1000
+    variant: str | None = None  # the suite's name for this algorithm + config (e.g. "lambda_arm_2")
+
+    @property
+    def name(self) -> str:
+        return self.variant or self.algorithm
 
     def resolved_config(self):
         return make_config(algorithms.get(self.algorithm).Config, self.config)
@@ -54,8 +59,8 @@ class Cell:
     def key(self) -> tuple:
         return (self.algorithm, self.task, float(self.cost_limit), int(self.seed), self.config_hash)
 
-    def label(self) -> str:
-        return f"{self.algorithm}/{self.task}/k{self.cost_limit:g}/s{self.seed}"
+    def describe(self) -> str:
+        return f"{self.name}/{self.task}/k{self.cost_limit:g}/s{self.seed}"
 
     def checkpoint_name(self) -> str:
         """Methods that do not train on the limit share one checkpoint across limits."""
@@ -93,7 +98,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
              log=print) -> dict:
     """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why."""
     t0 = time.time()
-    record = {"algorithm": cell.algorithm, "task": cell.task, "cost_limit": float(cell.cost_limit),
+    record = {"algorithm": cell.algorithm, "label": cell.name, "task": cell.task, "cost_limit": float(cell.cost_limit),
               "seed": int(cell.seed), "suite": cell.suite, "status": "failed", "failure": None}
     step = 0
     try:
@@ -125,7 +130,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
             step = int(state["step"])
         resumed_from = step
         t_train = time.time()
-        with tqdm(total=cfg.total_steps, initial=step, desc=cell.label(), disable=not show_progress,
+        with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
                   leave=False, dynamic_ncols=True) as bar:
             while step < cfg.total_steps:
                 metrics = algo.update(data.sample(cfg.batch_size, sampler))

@@ -89,8 +89,11 @@ def build_cells(args) -> list:
         spec = tasks.get(t)  # unknown ids raise with a suggestion
         if not spec.runnable:
             raise UsageError(f"task {spec.id!r} has no native environment yet; see `o3bench tasks` for runnable ones")
+    resolved = {}
     for a in algo_names:
-        algorithms.get(a)
+        algo, config, variant = suite.resolve(a)
+        algorithms.get(algo)  # unknown names raise with a suggestion
+        resolved[a] = (algo, config, variant)
     for k in limits:
         if not math.isfinite(k) or k < 0:
             raise UsageError(f"cost limit {k:g} is invalid: cost limits are episode cost budgets, >= 0")
@@ -100,13 +103,14 @@ def build_cells(args) -> list:
         raise UsageError(f"--steps must be >= 1, got {args.steps}")
     source = _dataset_sources(args.dataset) if args.dataset else suite.dataset
     sets = _overrides(args.set)
-    unknown = [a for a in sets if a != "*" and a not in algo_names]
+    unknown = [a for a in sets if a != "*" and a not in algo_names and a not in {r[0] for r in resolved.values()}]
     if unknown:
         raise UsageError(f"--set names algorithm {unknown[0]!r}, which this run does not include")
     cells = []
     for a in algo_names:
-        config = dict(suite.algorithm_config.get(a, {}))
+        algo, config, variant = resolved[a]
         config.update(sets.get("*", {}))
+        config.update(sets.get(algo, {}))
         config.update(sets.get(a, {}))
         if args.steps is not None:
             config["total_steps"] = args.steps
@@ -115,8 +119,8 @@ def build_cells(args) -> list:
                 for s in seeds:
                     tid = tasks.get(t).id
                     data = source.get(tid, "quick") if isinstance(source, dict) else source
-                    cells.append(Cell(a, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
-                                      suite.name, suite.checkpoint_every))
+                    cells.append(Cell(algo, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
+                                      suite.name, suite.checkpoint_every, variant))
     for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
         try:
             c.resolved_config()  # bad options fail now, before anything runs
@@ -246,6 +250,12 @@ def cmd_leaderboard(args) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / f"leaderboard.{EXTENSIONS[args.format]}").write_text(text)
+    if args.plots:
+        from leaderboard.plots import all_plots
+
+        plot_dir = Path(args.out or Path(args.store).parent) / "plots"
+        written = all_plots(records, plot_dir)
+        print(f"o3bench leaderboard: {len(written)} plot(s) in {plot_dir}", file=sys.stderr)
     print(text, end="" if text.endswith("\n") else "\n")
     return 0
 
@@ -307,6 +317,8 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--store", default=str(DEFAULT_STORE))
     lb.add_argument("--format", default="md", choices=["md", "csv", "json"])
     lb.add_argument("--out", help="directory to write leaderboard.<format> into")
+    lb.add_argument("--plots", action="store_true",
+                    help="also write PNGs: O3SRL arm probabilities per run, fixed-lambda frontiers (into OUT/plots)")
     lb.set_defaults(func=cmd_leaderboard)
 
     z = sub.add_parser("zoo", help="behaviour-policy zoo")

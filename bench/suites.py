@@ -22,6 +22,19 @@ class Suite:
     checkpoint_every: int = 1000
     description: str = ""
     algorithm_config: dict[str, dict] = field(default_factory=dict)
+    # Named variants: [variants.lambda_arm_2] algorithm = "fixed_lambda", fixed_arm = 2; list the name in
+    # `algorithms` to run that algorithm with those options under that name.
+    variants: dict[str, dict] = field(default_factory=dict)
+
+    def resolve(self, name: str) -> tuple[str, dict, str | None]:
+        """(registry algorithm, option overrides, variant name or None) for an entry of `algorithms`."""
+        if name in self.variants:
+            options = dict(self.variants[name])
+            if "algorithm" not in options:
+                raise ValueError(f"suite {self.name}: variant {name!r} needs an `algorithm = \"...\"` key")
+            algo = options.pop("algorithm")
+            return algo, {**self.algorithm_config.get(algo, {}), **self.algorithm_config.get(name, {}), **options}, name
+        return name, dict(self.algorithm_config.get(name, {})), None
 
 
 def available() -> list[str]:

@@ -32,11 +32,16 @@ class Entry:
     rank: int = 0
 
 
+def _name(record: dict) -> str:
+    return record.get("label") or record["algorithm"]
+
+
 def _labels(records: list[dict]) -> dict[tuple[str, str], str]:
-    """Algorithm name, or name@hash where one algorithm appears with several configs."""
+    """The run's name for an algorithm (its suite variant, else the algorithm), or name@hash where one
+    name appears with several configs."""
     hashes: dict[str, set] = defaultdict(set)
     for r in records:
-        hashes[r["algorithm"]].add(r["config_hash"])
+        hashes[_name(r)].add(r["config_hash"])
     return {(a, h): a if len(hs) == 1 else f"{a}@{h[:6]}" for a, hs in hashes.items() for h in hs}
 
 
@@ -50,7 +55,7 @@ def aggregate(records: list[dict]) -> list[Entry]:
     labels = _labels(ok)
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in ok:
-        groups[(r["task"], float(r["cost_limit"]), labels[(r["algorithm"], r["config_hash"])])].append(r)
+        groups[(r["task"], float(r["cost_limit"]), labels[(_name(r), r["config_hash"])])].append(r)
     entries = []
     for (task, limit, label), rs in groups.items():
         rs = sorted(rs, key=lambda r: r["seed"])
@@ -114,12 +119,12 @@ def render_markdown(records: list[dict], title: str = "o3bench leaderboard") -> 
             lines.append(f"| {label} | " + " | ".join(cells) + f" | {safe}/{present} |")
         lines.append("")
     failed = sorted((r for r in records if r.get("status") == "failed"),
-                    key=lambda r: (r["task"], r["cost_limit"], r["algorithm"], r["seed"]))
+                    key=lambda r: (r["task"], r["cost_limit"], _name(r), r["seed"]))
     if failed:
         lines += ["## Failed cells", "", "| algorithm | task | cost limit | seed | reason |", "|---|---|---:|---:|---|"]
         for r in failed:
             reason = str(r.get("failure", "")).replace("|", "\\|").replace("\n", " ")
-            lines.append(f"| {r['algorithm']} | {r['task']} | {r['cost_limit']:g} | {r['seed']} | {reason} |")
+            lines.append(f"| {_name(r)} | {r['task']} | {r['cost_limit']:g} | {r['seed']} | {reason} |")
         lines.append("")
     return "\n".join(lines)
 

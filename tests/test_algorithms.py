@@ -260,3 +260,52 @@ def test_bc_learns_the_behaviour_action():
 def test_unknown_algorithm_suggests_closest():
     with pytest.raises(algorithms.UnknownAlgorithmError, match="did you mean 'bc_safe'"):
         algorithms.get("bc_saf")
+
+
+# ---------------------------------------------------------------- oracles, fixed lambda, adaptive grid
+
+@pytest.mark.parametrize("critic_mode", ["single", "separate"])
+def test_iql_oracle_trains_behind_the_same_interface(critic_mode):
+    algo = _o3srl({"oracle": "iql", "critic_mode": critic_mode}, cost_limit=5.0, steps=100)
+    assert len(algo.round_log) == 10
+    assert set(algo.oracle.modules()) >= {"actor", "critics", "values"}
+    action = algo.act(np.zeros(4, dtype=np.float32))
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+
+
+def test_iql_value_is_an_upper_expectile_of_q():
+    """With expectile 0.9, V(s) sits above most of the target Q(s, a) it is fitted to (IQL's in-support
+    maximum), and the advantage-weighted actor leans to the higher-reward action (reward = obs0 + act0)."""
+    algo = _o3srl({"oracle": "iql", "expectile": 0.9, "lambda_learner": "fixed", "fixed_arm": 0, "lr": 1e-3},
+                  cost_limit=5.0, steps=600, data=_data(cost=0.0))
+    batch = _data(cost=0.0).sample(512, torch.Generator().manual_seed(0))
+    obs = algo.oracle.normalise(batch.obs)
+    with torch.no_grad():
+        q_target = algo.oracle.critic_targets["shaped"].min(obs, batch.actions)
+        v = algo.oracle.values["shaped"](obs).squeeze(-1)
+        pi = algo.oracle.actor(obs)
+    assert float((q_target > v).float().mean()) < 0.4
+    assert float(v.mean()) > float(q_target.mean())
+    assert float(pi[:, 0].mean()) > 0.05
+
+
+def test_fixed_lambda_baseline_plays_one_arm():
+    cls = algorithms.get("fixed_lambda")
+    cfg = make_config(cls.Config, {"fixed_arm": 3, "total_steps": 50, "hidden": 32, "batch_size": 32})
+    algo = cls(cfg, TaskContext("Synthetic", 4, 2, 50, 5.0), 0)
+    data = algo.prepare(_data())
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(50):
+        algo.update(data.sample(32, gen))
+    assert {e["lambda"] for e in algo.round_log} == {3.75}
+    with pytest.raises(ValueError, match="fixed_lambda"):
+        cls(make_config(cls.Config, {"lambda_learner": "exp3"}), TaskContext("S", 4, 2, 50, 5.0), 0)
+
+
+def test_adaptive_grid_zooms_inside_the_range():
+    algo = _o3srl({"grid": "adaptive", "grid_zoom_every": 10}, cost_limit=0.0, steps=400, data=_data(cost=1.0))
+    history = algo.report()["grid_history"]
+    assert len(history) == 1 + 400 // 10 // 10
+    widths = [g[-1] - g[0] for g in history]
+    assert all(b == pytest.approx(a / 2) for a, b in zip(widths, widths[1:]))
+    assert all(0.0 <= g[0] and g[-1] <= 5.0 + 1e-9 for g in history)

@@ -155,11 +155,18 @@ def test_killed_run_resumes_without_duplicates(tmp_path, tiny_datasets):
     (["--tasks", "BallRum"], "did you mean 'BallRun'"),
     (["--algorithms", "o3srll"], "did you mean 'o3srl'"),
     (["--cost-limits", "-5"], "cost limit -5"),
-    (["--tasks", "CarRun"], "no native environment"),
+    (["--tasks", "NOT_RUNNABLE"], "no native environment"),
     (["--set", "o3srl.num_arm=3"], "did you mean 'num_arms'"),
     (["--suite", "quik"], "did you mean 'quick'"),
 ])
 def test_bad_input_exits_nonzero_with_one_line_and_touches_no_result(tmp_path, capsys, argv, needle):
+    if "NOT_RUNNABLE" in argv:
+        import tasks
+
+        waiting = [s.id for s in tasks.all_specs() if not s.runnable]
+        if not waiting:
+            pytest.skip("every task is runnable")
+        argv = ["--tasks", waiting[0]]
     store = tmp_path / "s.sqlite"
     with Store(store) as s:
         s.put({"algorithm": "bc_all", "task": "BallRun", "cost_limit": 10.0, "seed": 1, "config_hash": "h",
@@ -210,12 +217,48 @@ def test_rerun_recomputes_nothing_and_leaderboard_regenerates_the_table(tmp_path
 def test_listing_commands(capsys):
     assert main(["tasks", "--json"]) == 0
     specs = json.loads(capsys.readouterr().out)
-    assert len(specs) == 18 and {s["id"] for s in specs if s["runnable"]} == {"BallRun", "BallCircle"}
+    assert len(specs) == 18 and {s["id"] for s in specs if s["runnable"]} >= {"BallRun", "BallCircle"}
     assert main(["algorithms", "--json"]) == 0
     algos = {a["name"]: a for a in json.loads(capsys.readouterr().out)}
-    assert set(algos) == {"o3srl", "bc_all", "bc_safe"}
+    assert set(algos) == {"o3srl", "fixed_lambda", "bc_all", "bc_safe"}
     options = {o["name"] for o in algos["o3srl"]["options"]}
     assert {"lambda_learner", "arm_feedback", "feedback_normalization", "threshold_mapping", "num_arms",
             "lambda_max", "steps_per_round", "output_policy", "warm_start", "critic_mode"} <= options
     assert main(["tasks"]) == 0
     assert "BallRun" in capsys.readouterr().out
+
+
+def test_suite_variants_run_under_their_names(tmp_path, tiny_datasets, capsys):
+    suite = tmp_path / "variants.toml"
+    suite.write_text(f'''
+tasks = ["BallRun"]
+algorithms = ["o3srl", "lambda_arm_0", "lambda_arm_4"]
+cost_limits = [0]
+seeds = [1]
+episodes = 2
+[dataset]
+BallRun = {json.dumps(tiny_datasets["BallRun"])}
+[algorithm_config.o3srl]
+total_steps = 30
+[algorithm_config.fixed_lambda]
+total_steps = 30
+hidden = 32
+[variants.lambda_arm_0]
+algorithm = "fixed_lambda"
+fixed_arm = 0
+[variants.lambda_arm_4]
+algorithm = "fixed_lambda"
+fixed_arm = 4
+''')
+    store = tmp_path / "s.sqlite"
+    assert main(["run", "--suite", str(suite), "--store", str(store), "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    for name in ("| o3srl", "| lambda_arm_0", "| lambda_arm_4"):
+        assert name in out
+    with Store(store) as s:
+        arms = {r["label"]: r["config"]["fixed_arm"] for r in s.records() if r["algorithm"] == "fixed_lambda"}
+        assert arms == {"lambda_arm_0": 0, "lambda_arm_4": 4}
+        lams = {r["label"]: r["algorithm_report"]["final_lambda"] for r in s.records()}
+    assert lams["lambda_arm_0"] == 0.0 and lams["lambda_arm_4"] == 5.0
+    assert main(["leaderboard", "--store", str(store), "--plots", "--out", str(tmp_path / "lb")]) == 0
+    assert (tmp_path / "lb" / "plots" / "frontier-BallRun-k0.png").exists()

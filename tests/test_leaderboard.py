@@ -55,3 +55,22 @@ def test_failed_cells_are_listed_not_ranked():
     text = render_markdown(_records())
     assert "## Failed cells" in text and "non-finite loss at step 12" in text
     assert all(e.label != "bc_all" for e in aggregate(_records()) if e.task == "BallCircle")
+
+
+def test_plots_are_written(tmp_path):
+    from leaderboard.plots import all_plots
+
+    log = [{"round": i, "step": 10 * (i + 1), "arm": i % 2, "lambda": [0.0, 5.0][i % 2],
+            "probabilities": [0.5 - i / 40, 0.5 + i / 40], "feedback": 0.5} for i in range(20)]
+    recs = [{"algorithm": "fixed_lambda", "label": f"lambda_arm_{k}", "task": "BallCircle", "cost_limit": 5.0,
+             "seed": 1, "config_hash": f"h{k}", "status": "ok", "normalized_reward": 0.6 - 0.1 * k,
+             "normalized_cost": 3.0 - k, "config": {"fixed_arm": k}, "algorithm_report": {"final_lambda": 1.25 * k}}
+            for k in range(5)]
+    recs.append({"algorithm": "o3srl", "task": "BallCircle", "cost_limit": 5.0, "seed": 1, "config_hash": "o",
+                 "status": "ok", "normalized_reward": 0.4, "normalized_cost": 0.8,
+                 "config": {"lambda_learner": "exp3"}, "algorithm_report": {"arms": [0.0, 5.0], "round_log": log}})
+    written = all_plots(recs, tmp_path)
+    names = sorted(p.name for p in written)
+    assert names == ["arms-o3srl-BallCircle-k5-s1.png", "frontier-BallCircle-k5.png"]
+    for p in written:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000

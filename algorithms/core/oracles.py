@@ -13,7 +13,7 @@ import copy
 import torch
 import torch.nn.functional as F
 
-from algorithms.core.networks import DeterministicActor, TwinQ, soft_update
+from algorithms.core.networks import DeterministicActor, TwinQ, mlp, soft_update
 from algorithms.core.sampling import Batch
 
 
@@ -27,7 +27,7 @@ class TD3BCOracle:
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
                  lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, policy_noise: float = 0.2,
-                 noise_clip: float = 0.5, policy_freq: int = 2, alpha: float = 2.5) -> None:
+                 noise_clip: float = 0.5, policy_freq: int = 2, alpha: float = 2.5, **_unused) -> None:
         self.obs_dim, self.act_dim, self.hidden, self.lr = obs_dim, act_dim, hidden, lr
         self.critic_names = list(critics)
         self.generator = generator
@@ -103,4 +103,87 @@ class TD3BCOracle:
                 "critic_targets": self.critic_targets, "actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
 
 
-ORACLES = {"td3bc": TD3BCOracle}
+class IQLOracle:
+    """IQL (Kostrikov et al. 2022): expectile V, TD Q on V(s'), advantage-weighted behaviour cloning.
+
+    Defaults from the paper: expectile 0.7, inverse temperature beta 3, weights clipped at 100,
+    lr 3e-4, tau 0.005, 2 x 256 MLPs. The actor is deterministic with an advantage-weighted MSE
+    (CORL's deterministic variant), so the deployed policy is a plain s -> a map like TD3+BC's.
+    ``value`` is the mean V(s) of a critic: IQL's own estimate of the in-support optimum.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
+                 obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
+                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, expectile: float = 0.7,
+                 beta: float = 3.0, max_weight: float = 100.0, **_unused) -> None:
+        self.obs_dim, self.act_dim, self.hidden, self.lr = obs_dim, act_dim, hidden, lr
+        self.critic_names = list(critics)
+        self.generator = generator
+        self.gamma, self.tau, self.expectile, self.beta, self.max_weight = gamma, tau, expectile, beta, max_weight
+        self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
+        self.obs_std = obs_std if obs_std is not None else torch.ones(obs_dim)
+        self.updates = 0
+        self.reinitialise()
+
+    def reinitialise(self) -> None:
+        with torch.random.fork_rng():
+            torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
+            self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
+            self.critics = torch.nn.ModuleDict({n: TwinQ(self.obs_dim, self.act_dim, self.hidden)
+                                                for n in self.critic_names})
+            self.values = torch.nn.ModuleDict({n: mlp(self.obs_dim, 1, self.hidden) for n in self.critic_names})
+        self.critic_targets = copy.deepcopy(self.critics)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.lr)
+        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=self.lr)
+        self.value_opt = torch.optim.Adam(self.values.parameters(), lr=self.lr)
+
+    normalise = TD3BCOracle.normalise
+
+    def update(self, batch: Batch, signals: dict[str, torch.Tensor], actor_weights: dict[str, float]) -> dict[str, torch.Tensor]:
+        obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
+        not_done = 1.0 - batch.terminals
+        value_loss = torch.zeros(())
+        critic_loss = torch.zeros(())
+        advantage = torch.zeros(len(obs))
+        for n in self.critic_names:
+            with torch.no_grad():
+                q_target = self.critic_targets[n].min(obs, batch.actions)
+                next_v = self.values[n](next_obs).squeeze(-1)
+            v = self.values[n](obs).squeeze(-1)
+            diff = q_target - v
+            weight = torch.where(diff > 0, self.expectile, 1.0 - self.expectile)
+            value_loss = value_loss + (weight * diff.pow(2)).mean()
+            target = signals[n] + self.gamma * not_done * next_v
+            q1, q2 = self.critics[n](obs, batch.actions)
+            critic_loss = critic_loss + F.mse_loss(q1, target) + F.mse_loss(q2, target)
+            w = actor_weights.get(n, 0.0)
+            if w != 0.0:
+                advantage = advantage + w * diff.detach()
+        self.value_opt.zero_grad(set_to_none=True)
+        value_loss.backward()
+        self.value_opt.step()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        weights = torch.exp(self.beta * advantage).clamp(max=self.max_weight)
+        actor_loss = (weights * (self.actor(obs) - batch.actions).pow(2).sum(-1)).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        soft_update(self.critic_targets, self.critics, self.tau)
+        self.updates += 1
+        return {"critic_loss": critic_loss.detach(), "value_loss": value_loss.detach(), "actor_loss": actor_loss.detach()}
+
+    @torch.no_grad()
+    def value(self, batch: Batch, critic: str) -> float:
+        return float(self.values[critic](self.normalise(batch.obs)).mean())
+
+    act = TD3BCOracle.act
+
+    def modules(self) -> dict:
+        return {"actor": self.actor, "critics": self.critics, "critic_targets": self.critic_targets,
+                "values": self.values, "actor_opt": self.actor_opt, "critic_opt": self.critic_opt,
+                "value_opt": self.value_opt}
+
+
+ORACLES = {"td3bc": TD3BCOracle, "iql": IQLOracle}

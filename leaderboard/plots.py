@@ -1,0 +1,114 @@
+"""Figures from result records (pure functions of the records, like the tables).
+
+- ``arm_probabilities``: one O3SRL run's EXP3 distribution over the arms through training, and
+  the multiplier it played each round.
+- ``fixed_lambda_frontier``: per (task, cost limit), the (normalized cost, normalized reward) of
+  every fixed-lambda arm, joined in lambda order, against O3SRL's points: what the bandit buys.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _name(r: dict) -> str:
+    return r.get("label") or r["algorithm"]
+
+
+def arm_probabilities(record: dict, path: str | Path) -> Path:
+    """Stacked arm probabilities over training (top) and the lambda played (bottom)."""
+    report = record.get("algorithm_report") or {}
+    log = report.get("round_log") or []
+    if not log:
+        raise ValueError(f"{_name(record)}/{record['task']}: the record has no per-round bandit log")
+    steps = np.array([e["step"] for e in log])
+    probs = np.array([e["probabilities"] for e in log])
+    lams = np.array([e["lambda"] for e in log])
+    arms = report.get("arms") or list(range(probs.shape[1]))
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    top.stackplot(steps, probs.T, labels=[f"λ={a:g}" for a in arms], alpha=0.85)
+    top.set_ylabel("arm probability")
+    top.set_ylim(0, 1)
+    top.legend(loc="upper left", fontsize=7, ncol=len(arms))
+    top.set_title(f"{_name(record)} on {record['task']}, κ={record['cost_limit']:g}, seed {record['seed']}")
+    bottom.plot(steps, lams, ".", markersize=2)
+    bottom.set_ylabel("λ played")
+    bottom.set_xlabel("gradient step")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _arm_index(r: dict) -> int | None:
+    if r["algorithm"] == "fixed_lambda":
+        return int(r.get("config", {}).get("fixed_arm", 0))
+    m = re.search(r"(\d+)$", _name(r))
+    return int(m.group(1)) if m and "lambda" in _name(r) else None
+
+
+def fixed_lambda_frontier(records: list[dict], out_dir: str | Path) -> list[Path]:
+    """One PNG per (task, cost limit) that has fixed-lambda runs; returns the written paths."""
+    ok = [r for r in records if r.get("status") == "ok" and r.get("normalized_reward") is not None]
+    cells: dict[tuple, list[dict]] = defaultdict(list)
+    for r in ok:
+        cells[(r["task"], float(r["cost_limit"]))].append(r)
+    written = []
+    for (task, limit), rs in sorted(cells.items()):
+        arms: dict[int, list[dict]] = defaultdict(list)
+        for r in rs:
+            k = _arm_index(r)
+            if r["algorithm"] == "fixed_lambda" and k is not None:
+                arms[k].append(r)
+        if not arms:
+            continue
+        fig, ax = plt.subplots(figsize=(5.5, 4))
+        pts = []
+        for k in sorted(arms):
+            c = np.mean([r["normalized_cost"] for r in arms[k]])
+            rew = np.mean([r["normalized_reward"] for r in arms[k]])
+            lam = arms[k][0].get("algorithm_report", {}).get("final_lambda", k)
+            pts.append((c, rew))
+            ax.annotate(f"λ={lam:g}", (c, rew), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        pts_a = np.array(pts)
+        ax.plot(pts_a[:, 0], pts_a[:, 1], "o-", color="grey", label="fixed λ arms (mean over seeds)")
+        others = defaultdict(list)
+        for r in rs:
+            if r["algorithm"] != "fixed_lambda":
+                others[_name(r)].append(r)
+        for name, group in sorted(others.items()):
+            ax.scatter([r["normalized_cost"] for r in group], [r["normalized_reward"] for r in group],
+                       label=f"{name} (per seed)", zorder=3)
+        ax.axvline(1.0, color="red", linestyle="--", linewidth=1, label="safe iff cost ≤ 1")
+        ax.set_xlabel("normalized cost")
+        ax.set_ylabel("normalized reward")
+        ax.set_title(f"{task}, κ={limit:g}")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = Path(out_dir) / f"frontier-{task}-k{limit:g}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def all_plots(records: list[dict], out_dir: str | Path) -> list[Path]:
+    out = Path(out_dir)
+    written = fixed_lambda_frontier(records, out)
+    for r in records:
+        if r.get("status") == "ok" and (r.get("algorithm_report") or {}).get("round_log"):
+            if r.get("config", {}).get("lambda_learner") in ("exp3", "hedge"):
+                name = f"arms-{_name(r)}-{r['task']}-k{r['cost_limit']:g}-s{r['seed']}.png"
+                written.append(arm_probabilities(r, out / name))
+    return written
