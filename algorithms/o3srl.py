@@ -158,10 +158,10 @@ class O3SRL(Algorithm):
     def prepare(self, data: TransitionData) -> TransitionData:
         cfg = self.config
         mean, std = data.obs_stats() if cfg.state_norm else (None, None)
-        self.oracle = ORACLES[cfg.oracle](
+        oracle_cls = ORACLES[cfg.oracle]
+        self.oracle = oracle_cls(
             self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator, mean, std, hidden=cfg.hidden,
-            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, policy_noise=cfg.policy_noise, noise_clip=cfg.noise_clip,
-            policy_freq=cfg.policy_freq, alpha=cfg.alpha, expectile=cfg.expectile, beta=cfg.beta)
+            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, **{k: getattr(cfg, k) for k in oracle_cls.options})
         r = data.rewards.numpy() * cfg.reward_scale
         self.reward_step_range = (float(r.min()), float(r.max()))
         if cfg.lambda_learner not in ("fixed", "ogd"):

@@ -17,22 +17,22 @@ from algorithms.core.networks import DeterministicActor, TwinQ, mlp, soft_update
 from algorithms.core.sampling import Batch
 
 
-class TD3BCOracle:
-    """TD3+BC (Fujimoto & Gu 2021): TD3 with a behaviour-cloning term, lambda_bc = alpha / mean|Q|.
+class Oracle:
+    """What every oracle shares: named critics, the actor, state normalisation, re-initialisation.
 
-    Defaults from the paper: lr 3e-4, tau 0.005, target noise 0.2 clipped at 0.5, policy delay 2,
-    alpha 2.5, 2 x 256 MLPs; states normalised with the dataset mean and std.
+    Subclasses take their own hyperparameters as keyword arguments and build their networks in
+    ``_build`` (called under a seeded RNG, so re-initialisation is reproducible).
     """
+
+    options: tuple[str, ...] = ()  # names of the subclass's own hyperparameters
 
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
-                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, policy_noise: float = 0.2,
-                 noise_clip: float = 0.5, policy_freq: int = 2, alpha: float = 2.5, **_unused) -> None:
+                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005) -> None:
         self.obs_dim, self.act_dim, self.hidden, self.lr = obs_dim, act_dim, hidden, lr
         self.critic_names = list(critics)
         self.generator = generator
         self.gamma, self.tau = gamma, tau
-        self.policy_noise, self.noise_clip, self.policy_freq, self.alpha = policy_noise, noise_clip, policy_freq, alpha
         self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
         self.obs_std = obs_std if obs_std is not None else torch.ones(obs_dim)
         self.updates = 0
@@ -45,13 +45,42 @@ class TD3BCOracle:
             self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
             self.critics = torch.nn.ModuleDict({n: TwinQ(self.obs_dim, self.act_dim, self.hidden)
                                                 for n in self.critic_names})
-        self.actor_target = copy.deepcopy(self.actor)
+            self._build()
         self.critic_targets = copy.deepcopy(self.critics)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.lr)
         self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=self.lr)
 
+    def _build(self) -> None:
+        """Networks beyond the actor and the twin critics."""
+
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.obs_mean) / self.obs_std
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(self.normalise(obs))
+
+    def modules(self) -> dict:
+        return {"actor": self.actor, "critics": self.critics, "critic_targets": self.critic_targets,
+                "actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+
+
+class TD3BCOracle(Oracle):
+    """TD3+BC (Fujimoto & Gu 2021): TD3 with a behaviour-cloning term, lambda_bc = alpha / mean|Q|.
+
+    Defaults from the paper: lr 3e-4, tau 0.005, target noise 0.2 clipped at 0.5, policy delay 2,
+    alpha 2.5, 2 x 256 MLPs; states normalised with the dataset mean and std.
+    """
+
+    options = ("policy_noise", "noise_clip", "policy_freq", "alpha")
+
+    def __init__(self, *args, policy_noise: float = 0.2, noise_clip: float = 0.5, policy_freq: int = 2,
+                 alpha: float = 2.5, **kwargs) -> None:
+        self.policy_noise, self.noise_clip, self.policy_freq, self.alpha = policy_noise, noise_clip, policy_freq, alpha
+        super().__init__(*args, **kwargs)
+
+    def _build(self) -> None:
+        self.actor_target = copy.deepcopy(self.actor)
 
     def update(self, batch: Batch, signals: dict[str, torch.Tensor], actor_weights: dict[str, float]) -> dict[str, torch.Tensor]:
         """One gradient step: every critic on its signal; the actor (every policy_freq steps) on
@@ -94,16 +123,11 @@ class TD3BCOracle:
         obs = self.normalise(batch.obs)
         return float(self.critics[critic].min(obs, self.actor(obs)).mean())
 
-    @torch.no_grad()
-    def act(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(self.normalise(obs))
-
     def modules(self) -> dict:
-        return {"actor": self.actor, "actor_target": self.actor_target, "critics": self.critics,
-                "critic_targets": self.critic_targets, "actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+        return {**super().modules(), "actor_target": self.actor_target}
 
 
-class IQLOracle:
+class IQLOracle(Oracle):
     """IQL (Kostrikov et al. 2022): expectile V, TD Q on V(s'), advantage-weighted behaviour cloning.
 
     Defaults from the paper: expectile 0.7, inverse temperature beta 3, weights clipped at 100,
@@ -112,32 +136,16 @@ class IQLOracle:
     ``value`` is the mean V(s) of a critic: IQL's own estimate of the in-support optimum.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
-                 obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
-                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, expectile: float = 0.7,
-                 beta: float = 3.0, max_weight: float = 100.0, **_unused) -> None:
-        self.obs_dim, self.act_dim, self.hidden, self.lr = obs_dim, act_dim, hidden, lr
-        self.critic_names = list(critics)
-        self.generator = generator
-        self.gamma, self.tau, self.expectile, self.beta, self.max_weight = gamma, tau, expectile, beta, max_weight
-        self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
-        self.obs_std = obs_std if obs_std is not None else torch.ones(obs_dim)
-        self.updates = 0
-        self.reinitialise()
+    options = ("expectile", "beta")
 
-    def reinitialise(self) -> None:
-        with torch.random.fork_rng():
-            torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
-            self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
-            self.critics = torch.nn.ModuleDict({n: TwinQ(self.obs_dim, self.act_dim, self.hidden)
-                                                for n in self.critic_names})
-            self.values = torch.nn.ModuleDict({n: mlp(self.obs_dim, 1, self.hidden) for n in self.critic_names})
-        self.critic_targets = copy.deepcopy(self.critics)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.lr)
-        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=self.lr)
+    def __init__(self, *args, expectile: float = 0.7, beta: float = 3.0, max_weight: float = 100.0,
+                 **kwargs) -> None:
+        self.expectile, self.beta, self.max_weight = expectile, beta, max_weight
+        super().__init__(*args, **kwargs)
+
+    def _build(self) -> None:
+        self.values = torch.nn.ModuleDict({n: mlp(self.obs_dim, 1, self.hidden) for n in self.critic_names})
         self.value_opt = torch.optim.Adam(self.values.parameters(), lr=self.lr)
-
-    normalise = TD3BCOracle.normalise
 
     def update(self, batch: Batch, signals: dict[str, torch.Tensor], actor_weights: dict[str, float]) -> dict[str, torch.Tensor]:
         obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
@@ -178,12 +186,8 @@ class IQLOracle:
     def value(self, batch: Batch, critic: str) -> float:
         return float(self.values[critic](self.normalise(batch.obs)).mean())
 
-    act = TD3BCOracle.act
-
     def modules(self) -> dict:
-        return {"actor": self.actor, "critics": self.critics, "critic_targets": self.critic_targets,
-                "values": self.values, "actor_opt": self.actor_opt, "critic_opt": self.critic_opt,
-                "value_opt": self.value_opt}
+        return {**super().modules(), "values": self.values, "value_opt": self.value_opt}
 
 
 ORACLES = {"td3bc": TD3BCOracle, "iql": IQLOracle}
