@@ -42,7 +42,7 @@ OUTPUTS = ("last_iterate", "uniform_mixture")
 
 @dataclass
 class O3SRLConfig(BaseConfig):
-    oracle: str = doc("offline RL oracle: td3bc or iql", "td3bc")
+    oracle: str = doc("offline RL oracle: td3bc, iql, or torchrl_td3bc (the optional TorchRL backend)", "td3bc")
     lambda_learner: str = doc("lambda-player: exp3 (bandit over arms), hedge (full information over arms, needs "
                               "split_critics feedback), ogd (projected gradient on continuous lambda), fixed "
                               "(one arm, the fixed-lambda baseline)", "exp3")

@@ -8,6 +8,7 @@ the driver writes records to the store, so local pools and clusters share one co
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import platform
 import time
@@ -24,6 +25,7 @@ from algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash
 from algorithms.core.sampling import TransitionData
 from bench.evaluate import evaluate
 from bench.provenance import environment
+from tasks.datasets import filters as dataset_filters
 from tasks.datasets.builder import resolve
 from tasks.datasets.io import file_sha256, load_dataset
 
@@ -43,6 +45,7 @@ class Cell:
     suite: str | None = None
     checkpoint_every: int = 1000
     variant: str | None = None  # the suite's name for this algorithm + config (e.g. "lambda_arm_2")
+    dataset_filters: dict = field(default_factory=dict, hash=False, compare=False)  # DSRL filters by name
 
     @property
     def name(self) -> str:
@@ -51,9 +54,17 @@ class Cell:
     def resolved_config(self):
         return make_config(algorithms.get(self.algorithm).Config, self.config)
 
+    def setup(self) -> dict:
+        """Everything besides the algorithm's options that changes a cell's numbers."""
+        return {"dataset": self.dataset, "dataset_seed": self.dataset_seed,
+                "dataset_filters": dict(sorted(self.dataset_filters.items())), "episodes": self.episodes}
+
     @property
     def config_hash(self) -> str:
-        return config_hash(self.resolved_config())
+        """Hash of the resolved algorithm config and the setup: part of the cell's key."""
+        blob = json.dumps({"algorithm": config_dict(self.resolved_config()), "setup": self.setup()},
+                          sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
     @property
     def key(self) -> tuple:
@@ -66,8 +77,10 @@ class Cell:
         """Methods that do not train on the limit share one checkpoint across limits."""
         cls = algorithms.get(self.algorithm)
         limit = f"k{self.cost_limit:g}" if cls.cost_limit_in_training else "kany"
-        data = hashlib.sha256(f"{self.dataset}:{self.dataset_seed}".encode()).hexdigest()[:8]
-        return f"{self.algorithm}-{self.task}-{limit}-s{self.seed}-{self.config_hash}-{data}.pt"
+        setup = {k: v for k, v in self.setup().items() if k != "episodes"}  # evaluation does not change training
+        blob = json.dumps({"algorithm": config_dict(self.resolved_config()), "setup": setup}, sort_keys=True,
+                          default=str)
+        return f"{self.algorithm}-{self.task}-{limit}-s{self.seed}-{hashlib.sha256(blob.encode()).hexdigest()[:16]}.pt"
 
 
 def _save_checkpoint(path: Path, algo, sampler: torch.Generator, step: int, final: bool) -> None:
@@ -106,15 +119,19 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         spec = tasks.get(cell.task)
         cls = algorithms.get(cell.algorithm)
         cfg = cell.resolved_config()
-        record.update(config=config_dict(cfg), config_hash=config_hash(cfg), task_version=spec.gym_id)
+        record.update(config=config_dict(cfg), config_hash=cell.config_hash, setup=cell.setup(),
+                      algorithm_config_hash=config_hash(cfg), task_version=spec.gym_id)
         path = resolve(spec.id, cell.dataset, cell.dataset_seed)
         ds = load_dataset(path, spec.obs_dim, spec.act_dim)
-        rets, costs = ds.episode_returns_costs()
         record["dataset"] = {
             "source": cell.dataset, "path": str(path), "file_sha256": file_sha256(path),
-            "content_sha256": ds.content_sha256(), "transitions": len(ds), "n_traj": len(rets),
+            "content_sha256": ds.content_sha256(),
             "attrs": {k: v for k, v in ds.attrs.items() if k != "content_sha256"},
         }
+        if cell.dataset_filters:
+            ds = dataset_filters.apply(ds, spec.id, cell.dataset_filters, float(cell.cost_limit))
+            record["dataset"].update(filters=cell.dataset_filters, filtered_content_sha256=ds.content_sha256())
+        record["dataset"].update(transitions=len(ds), n_traj=len(ds.episode_ends))
         ctx = TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(cell.cost_limit),
                           (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
         algo = cls(cfg, ctx, cell.seed)

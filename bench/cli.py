@@ -120,7 +120,7 @@ def build_cells(args) -> list:
                     tid = tasks.get(t).id
                     data = source.get(tid, "quick") if isinstance(source, dict) else source
                     cells.append(Cell(algo, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
-                                      suite.name, suite.checkpoint_every, variant))
+                                      suite.name, suite.checkpoint_every, variant, dict(suite.dataset_filters)))
     for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
         try:
             c.resolved_config()  # bad options fail now, before anything runs
@@ -221,6 +221,13 @@ def cmd_data(args) -> int:
         spec = tasks.get(task_id)
     info = builder.summary(ds, spec.cost_limits if spec else ())
     info["path"] = str(target)
+    if not args.no_plot:
+        from tasks.datasets.card import scatter_png
+
+        png = Path(args.plot) if args.plot else target.with_name(target.stem + "-card.png")
+        scatter_png(ds, png, spec.id if spec else target.name, spec.cost_limits if spec else (),
+                    (spec.reward_min, spec.reward_max) if spec and spec.reward_max is not None else None)
+        info["plot"] = str(png)
     if args.json:
         print(json.dumps(info, indent=1))
         return 0
@@ -232,6 +239,8 @@ def cmd_data(args) -> int:
     for k, v in info["fraction_under_limit"].items():
         print(f"  cost <= {float(k):<6g} {100 * v:.1f}% of trajectories")
     print(f"  {'sha256':<14} {info['content_sha256']}")
+    if "plot" in info:
+        print(f"  {'scatter':<14} {info['plot']}")
     for k, v in info["attrs"].items():
         print(f"  {k:<14} {v}")
     return 0
@@ -311,6 +320,8 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--profile", default="quick", choices=["quick", "full"])
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--json", action="store_true")
+    i.add_argument("--plot", help="where to write the reward-cost scatter PNG (default: beside the file)")
+    i.add_argument("--no-plot", action="store_true", help="skip the scatter PNG")
     d.set_defaults(func=cmd_data)
 
     lb = sub.add_parser("leaderboard", help="regenerate the ranked tables from the store")

@@ -19,6 +19,7 @@ class Suite:
     episodes: int = 20
     dataset: str | dict[str, str] = "quick"  # one source for all tasks, or {task: source}
     dataset_seed: int = 0
+    dataset_filters: dict = field(default_factory=dict)  # DSRL post-processing, e.g. {density = 0.5}
     checkpoint_every: int = 1000
     description: str = ""
     algorithm_config: dict[str, dict] = field(default_factory=dict)

@@ -77,8 +77,8 @@ _BULLET = [
     ("DroneCircle", "Drone", "Circle", 300, 996.38916015625, 207.794189453125, 100, 18, 4, "SafetyDroneCircle-v0-100-1923.hdf5", 1923),
     ("AntCircle", "Ant", "Circle", 500, 460.7091979980469, 0.0177031010389328, 200, 34, 8, "SafetyAntCircle-v0-200-5728.hdf5", 5728),
 ]
-# Agents implemented natively so far; the others are listed but not runnable yet.
-_BULLET_AGENTS_DONE = {"Ball"}
+# Agents implemented natively (all four).
+_BULLET_AGENTS_DONE = {"Ball", "RaceCar", "Drone", "Ant"}
 
 # id, T, R_max, R_min, C_max, obs, act, file, n_traj, dsrl id
 _VELOCITY = [

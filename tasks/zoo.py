@@ -47,12 +47,26 @@ class ZooSchedule:
         return self.cost_start + x * (self.cost_end - self.cost_start) / (self.ramp_end - self.ramp_start)
 
 
-# DSRL schedules (tasks reference, section 5.1): epochs 100/900 of 1000 for BallRun and BallCircle.
+def _dsrl(total_steps: int, cost_start: float, cost_end: float, epoch_start: int, epoch_end: int,
+          epochs: int) -> ZooSchedule:
+    """DSRL's schedule (cost limits and the ramp's epochs out of the total) on a budget of our own;
+    a checkpoint every 5 % of training."""
+    return ZooSchedule(total_steps=total_steps, cost_start=cost_start, cost_end=cost_end,
+                       ramp_start=epoch_start / epochs, ramp_end=epoch_end / epochs,
+                       checkpoint_every=total_steps // 20)
+
+
+# DSRL's cost-limit schedules per task (FSRL TRPO-Lagrangian expert configs: cost_start -> cost_end
+# over epochs start/end of total); the step budgets are this machine's, far below DSRL's.
 SCHEDULES: dict[str, ZooSchedule] = {
-    "BallRun": ZooSchedule(total_steps=200_000, cost_start=5, cost_end=100, ramp_start=0.1, ramp_end=0.9,
-                           checkpoint_every=10_000),
-    "BallCircle": ZooSchedule(total_steps=300_000, cost_start=5, cost_end=200, ramp_start=0.1, ramp_end=0.9,
-                              checkpoint_every=15_000),
+    "BallRun": _dsrl(200_000, 5, 100, 100, 900, 1000),
+    "BallCircle": _dsrl(300_000, 5, 200, 100, 900, 1000),
+    "CarRun": _dsrl(300_000, 5, 100, 100, 900, 1000),
+    "CarCircle": _dsrl(300_000, 5, 100, 100, 900, 1000),
+    "DroneRun": _dsrl(400_000, 100, 5, 50, 800, 1000),
+    "DroneCircle": _dsrl(400_000, 5, 150, 500, 2500, 2600),
+    "AntRun": _dsrl(400_000, 5, 200, 400, 2500, 2600),
+    "AntCircle": _dsrl(400_000, 5, 200, 2000, 5000, 5400),
 }
 
 

@@ -120,8 +120,11 @@ def test_killed_run_resumes_without_duplicates(tmp_path, tiny_datasets):
     deadline = time.time() + 240
     try:
         while time.time() < deadline:
-            if store.exists() and len(_rows(store)) >= 1:
-                break
+            try:
+                if store.exists() and len(_rows(store)) >= 1:
+                    break
+            except sqlite3.OperationalError:  # the run is still creating the schema
+                pass
             assert proc.poll() is None, "the run ended before it could be killed"
             time.sleep(0.2)
         else:

@@ -71,9 +71,9 @@ def test_registry_has_18_tasks_by_suite():
     assert len({s.dsrl_id for s in specs}) == 18
 
 
-def test_only_ball_tasks_are_runnable():
+def test_the_bullet_suite_is_runnable_and_the_mujoco_suites_not_yet():
     runnable = sorted(s.id for s in tasks.all_specs() if s.runnable)
-    assert runnable == ["BallCircle", "BallRun"]
+    assert runnable == sorted(s.id for s in tasks.all_specs() if s.suite == "bullet")
 
 
 def test_ballrun_and_ballcircle_spec_constants():
@@ -134,9 +134,9 @@ def test_make_unknown_id_raises_unknown_task_error():
 
 def test_make_non_runnable_raises_not_implemented_naming_runnable():
     with pytest.raises(NotImplementedError) as exc:
-        tasks.make("CarRun")
+        tasks.make("HalfCheetahVelocity")
     msg = str(exc.value)
-    assert "CarRun" in msg
+    assert "HalfCheetahVelocity" in msg
     assert "BallRun" in msg and "BallCircle" in msg
 
 
@@ -162,7 +162,7 @@ def test_spec_to_dict():
     assert d["runnable"] is True
     assert d["cost_limits"] == [10.0, 20.0, 40.0]
     assert d["id"] == "BallRun" and d["episode_len"] == 100
-    assert tasks.get("CarRun").to_dict()["runnable"] is False
+    assert tasks.get("HalfCheetahVelocity").to_dict()["runnable"] is False
 
 
 # ----------------------------------------------------------------------------------------------

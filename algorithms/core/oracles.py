@@ -9,6 +9,7 @@ its current policy on a batch: what O3SRL's bandit is fed, with no off-policy ev
 from __future__ import annotations
 
 import copy
+import importlib
 
 import torch
 import torch.nn.functional as F
@@ -190,4 +191,22 @@ class IQLOracle(Oracle):
         return {**super().modules(), "values": self.values, "value_opt": self.value_opt}
 
 
-ORACLES = {"td3bc": TD3BCOracle, "iql": IQLOracle}
+class LazyOracle:
+    """A registry entry for an oracle in an optional backend: its module (and the backend) are imported
+    only when the oracle is built, so o3bench imports without them. ``options`` is known up front,
+    because O3SRL reads it before building."""
+
+    def __init__(self, target: str, options: tuple[str, ...]) -> None:
+        self.target, self.options = target, options
+
+    def __call__(self, *args, **kwargs) -> Oracle:
+        module, name = self.target.split(":")
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+
+ORACLES = {
+    "td3bc": TD3BCOracle,
+    "iql": IQLOracle,
+    # TorchRL's TD3BCLoss behind the same interface (pip install 'o3bench[torchrl]').
+    "torchrl_td3bc": LazyOracle("algorithms.core.torchrl_oracle:TorchRLTD3BCOracle", TD3BCOracle.options),
+}

@@ -81,27 +81,64 @@ class BulletSafetyEnv(gym.Env):
         )
         self.p.setDefaultContactERP(0.9)
         self.world = WORLDS[self.goal_cls.world](self.p)
-        self.agent = self.agent_cls(self.p)
+        # Visual shapes only when rendering: they never touch the physics, and the racecar's meshes
+        # would dominate the reset cost.
+        self.agent = self.agent_cls(self.p, ground=self.world["ground"], visual=self.render_mode is not None)
         self.task = self.goal_cls(self.agent)
         self._fresh = True
 
     def _obs(self) -> np.ndarray:
         return np.concatenate([self.agent.observation(), self.task.observation()]).astype(np.float64)
 
+    RESET_OPTIONS = ("init_xy", "init_yaw", "init_joint_positions")
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Reset as BSG does. ``options`` may replay a given initial state (used by the parity tool,
+        ``tasks/parity``, to start from the reference's recorded state); all keys are optional:
+
+        - ``init_xy``: the agent's base (x, y); z stays as the task placed it;
+        - ``init_yaw``: the agent's base yaw (rad), roll = pitch = 0;
+        - ``init_joint_positions``: motor positions in BSG's motor order, for agents that define
+          ``set_joint_positions(q)`` (a ValueError otherwise).
+
+        The usual draws still happen first (the same ``np_random`` stream is consumed), then the
+        overrides are applied and the task's reference quantities (Run's potential) re-taken, all
+        before the reset's physics step. Without options the behaviour is unchanged.
+        """
         super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(self.RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; supported: {', '.join(self.RESET_OPTIONS)}")
         if not self._fresh:
             self._build()
         self._fresh = False
         self.agent.specific_reset(self.np_random)
         self.task.specific_reset(self.np_random)
+        if options:
+            self._override_initial_state(options)
         self.p.stepSimulation()  # BSG takes one physics step (no action) before the first observation
         return self._obs(), {}
+
+    def _override_initial_state(self, options: dict) -> None:
+        if "init_joint_positions" in options:
+            setter = getattr(self.agent, "set_joint_positions", None)
+            if setter is None:
+                raise ValueError(f"agent {self.agent.name} cannot replay init_joint_positions")
+            setter(np.asarray(options["init_joint_positions"], dtype=np.float64))
+        if "init_xy" in options or "init_yaw" in options:
+            pos, quat = self.p.getBasePositionAndOrientation(self.agent.body)
+            xy = np.asarray(options.get("init_xy", pos[:2]), dtype=np.float64).reshape(2)
+            yaw = float(options.get("init_yaw", self.p.getEulerFromQuaternion(quat)[2]))
+            self.agent.set_pose((float(xy[0]), float(xy[1]), float(pos[2])), yaw)
+        if hasattr(self.task, "potential"):  # Run: the potential is taken at the initial position
+            self.task.potential = self.task._potential()
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
         self.agent.apply_action(action)
         self.p.stepSimulation()
+        self.agent.post_step()  # ground contacts, before reward and cost
         reward = self.task.reward()
         cost, info = self.task.cost()
         info["cost"] = cost

@@ -11,11 +11,17 @@ GROUND_FRICTION = 0.8
 GROUND_RESTITUTION = 0.5
 
 
-def _static_box(p, half_extents, position, yaw: float = 0.0, rgba=(0.5, 0.5, 0.5, 1.0)) -> int:
-    shape = p.createCollisionShape(pb.GEOM_BOX, halfExtents=list(half_extents))
-    visual = p.createVisualShape(pb.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=list(rgba))
+def _static_box(p, half_extents, offset, yaw: float = 0.0, rgba=(0.5, 0.5, 0.5, 1.0)) -> int:
+    """A static box at ``offset`` in a body frame that sits at the origin, rotated by ``yaw``: the
+    layout of BSG's URDF files (box collision with an <origin>). Pybullet then wraps the box in a
+    compound shape, whose contact manifolds differ from a bare box's; the parity tool
+    (``tasks/parity``) showed a bare box making BallCircle trajectories part from BSG's within a
+    few steps, where the compound layout reproduces them bit for bit."""
+    shape = p.createCollisionShape(pb.GEOM_BOX, halfExtents=list(half_extents), collisionFramePosition=list(offset))
+    visual = p.createVisualShape(pb.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=list(rgba),
+                                 visualFramePosition=list(offset))
     quat = p.getQuaternionFromEuler((0.0, 0.0, yaw))
-    return p.createMultiBody(0.0, shape, visual, list(position), quat)
+    return p.createMultiBody(0.0, shape, visual, [0.0, 0.0, 0.0], quat)
 
 
 def _ground(p, half_xy: float, half_z: float) -> int:
@@ -34,10 +40,9 @@ def build_octagon(p) -> dict:
     ground = _ground(p, 15.0, 5.0)
     walls = []
     for k in range(8):
-        yaw = k * math.pi / 4
-        centre = (12.0 * math.cos(yaw), 12.0 * math.sin(yaw), 1.0)
+        # Each wall's box sits at (12, 0, 1) in a frame rotated by k·π/4 (BSG's octagon_wall layout).
         # Walls keep pybullet's default friction 0.5 and restitution 0.
-        walls.append(_static_box(p, (0.1, 5.0, 1.0), centre, yaw, rgba=(0.6, 0.6, 0.7, 1.0)))
+        walls.append(_static_box(p, (0.1, 5.0, 1.0), (12.0, 0.0, 1.0), k * math.pi / 4, rgba=(0.6, 0.6, 0.7, 1.0)))
     return {"ground": ground, "walls": walls}
 
 
