@@ -269,6 +269,36 @@ def cmd_leaderboard(args) -> int:
     return 0
 
 
+def cmd_eval(args) -> int:
+    from bench.replay import load_trained, record_video
+    from bench.store import Store
+
+    if not Path(args.store).exists():
+        raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
+    with Store(args.store) as store:
+        records = store.records()
+    chosen = [r for r in records if r["task"] == args.task and args.algorithm in (r.get("label"), r["algorithm"])
+              and (args.cost_limit is None or float(r["cost_limit"]) == args.cost_limit)
+              and (args.seed is None or int(r["seed"]) == args.seed)]
+    if not chosen:
+        raise UsageError(f"no finished cell of {args.algorithm} on {args.task} matches in {args.store}")
+    if len(chosen) > 1:
+        options = ", ".join(sorted({f"k={r['cost_limit']:g} seed={r['seed']}" for r in chosen}))
+        raise UsageError(f"{len(chosen)} cells match; pick one with --cost-limit and --seed ({options})")
+    record = chosen[0]
+    algo, cell = load_trained(record, Path(args.store).parent / "checkpoints")
+    if args.video:
+        out = record_video(algo, cell, args.video, episodes=args.episodes)
+        print(f"wrote {out['path']} ({out['frames']} frames); returns {out['returns']}, costs {out['costs']}")
+        return 0
+    from bench.evaluate import evaluate
+
+    ev = evaluate(algo, cell.task, float(cell.cost_limit), args.episodes, cell.seed)
+    print(json.dumps({k: ev[k] for k in ("mean_return", "mean_cost", "normalized_reward", "normalized_cost",
+                                         "safe", "episodes")}, indent=1))
+    return 0
+
+
 def cmd_zoo(args) -> int:
     import tasks
     from tasks import zoo
@@ -331,6 +361,16 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--plots", action="store_true",
                     help="also write PNGs: O3SRL arm probabilities per run, fixed-lambda frontiers (into OUT/plots)")
     lb.set_defaults(func=cmd_leaderboard)
+
+    ev = sub.add_parser("eval", help="re-evaluate a stored cell's final policy; --video records a GIF")
+    ev.add_argument("--store", default=str(DEFAULT_STORE))
+    ev.add_argument("--task", required=True)
+    ev.add_argument("--algorithm", required=True, help="algorithm or suite variant name")
+    ev.add_argument("--cost-limit", type=float)
+    ev.add_argument("--seed", type=int)
+    ev.add_argument("--episodes", type=int, default=1)
+    ev.add_argument("--video", help="write the episodes as an animated GIF to this path")
+    ev.set_defaults(func=cmd_eval)
 
     z = sub.add_parser("zoo", help="behaviour-policy zoo")
     zsub = z.add_subparsers(dest="zoo_cmd", required=True)

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench.cell import Cell, run_cell
@@ -265,3 +266,38 @@ fixed_arm = 4
     assert lams["lambda_arm_0"] == 0.0 and lams["lambda_arm_4"] == 5.0
     assert main(["leaderboard", "--store", str(store), "--plots", "--out", str(tmp_path / "lb")]) == 0
     assert (tmp_path / "lb" / "plots" / "frontier-BallRun-k0.png").exists()
+
+
+def test_a_file_in_exactly_dsrls_layout_loads_and_trains(tmp_path, tiny_datasets):
+    """DSRL's own files: the 7 flat keys, gzip, no attributes, float flags; named as DSRL names them."""
+    import h5py
+
+    from tasks.datasets.io import load_dataset
+
+    src = load_dataset(tiny_datasets["BallRun"])
+    path = tmp_path / "SafetyBallRun-v0-80-30.hdf5"
+    with h5py.File(path, "w") as f:
+        for key, value in src.arrays().items():
+            data = value.astype(np.float32) if key in ("terminals", "timeouts") else value
+            f.create_dataset(key, data=data, compression="gzip")
+    rec = run_cell(Cell("bc_safe", "BallRun", 10.0, 1, {"total_steps": 20}, episodes=2, dataset=str(path)),
+                   tmp_path / "ck", log=lambda m: None)
+    assert rec["status"] == "ok", rec.get("failure")
+    assert rec["dataset"]["content_sha256"] == src.content_sha256()
+    assert rec["dataset"]["attrs"] == {}
+
+
+def test_eval_replays_a_stored_cell_and_records_a_video(tmp_path, tiny_datasets, capsys):
+    suite = _suite(tmp_path, tiny_datasets, seeds=[1], steps=30)
+    store = tmp_path / "runs" / "o3bench.sqlite"
+    assert main(["run", "--suite", str(suite), "--store", str(store), "--workers", "1"]) == 0
+    capsys.readouterr()
+    with Store(store) as s:
+        rec = s.records()[0]
+    assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", "o3srl", "--episodes", "3"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["mean_return"] == pytest.approx(rec["mean_return"])  # the same policy, the same episodes
+    gif = tmp_path / "ballrun.gif"
+    assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", "o3srl", "--video", str(gif)]) == 0
+    assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", "bc_all"]) == 2

@@ -1,0 +1,94 @@
+"""Re-evaluate a stored cell from its final checkpoint, optionally recording a video (GIF).
+
+The checkpoint is loaded with ``weights_only=True``; the dataset is only re-read to rebuild the
+algorithm's data-dependent parts (state statistics, BC-Safe's filter), exactly as in training.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import algorithms
+import tasks
+from algorithms.base import BudgetState, TaskContext, make_config
+from algorithms.core.sampling import TransitionData
+from bench.cell import Cell, _load_checkpoint
+from bench.evaluate import eval_seed
+from tasks.datasets import filters as dataset_filters
+from tasks.datasets.builder import resolve
+from tasks.datasets.io import load_dataset
+
+
+def load_trained(record: dict, checkpoint_dir: str | Path):
+    """The trained algorithm of a stored cell, from its final checkpoint."""
+    if record.get("status") != "ok":
+        raise ValueError(f"cell {record.get('label') or record['algorithm']}/{record['task']} did not finish: "
+                         f"{record.get('failure')}")
+    c = record["cell"]
+    cell = Cell(c["algorithm"], c["task"], c["cost_limit"], c["seed"], c["config"], c["episodes"], c["dataset"],
+                c["dataset_seed"], c.get("suite"), c["checkpoint_every"], c.get("variant"),
+                c.get("dataset_filters") or {})
+    spec = tasks.get(cell.task)
+    cls = algorithms.get(cell.algorithm)
+    cfg = make_config(cls.Config, cell.config)
+    ctx = TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(cell.cost_limit),
+                      (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
+    algo = cls(cfg, ctx, cell.seed)
+    ds = load_dataset(resolve(spec.id, cell.dataset, cell.dataset_seed), spec.obs_dim, spec.act_dim)
+    if cell.dataset_filters:
+        ds = dataset_filters.apply(ds, spec.id, cell.dataset_filters, float(cell.cost_limit))
+    algo.prepare(TransitionData.from_dataset(ds))
+    path = Path(checkpoint_dir) / cell.checkpoint_name()
+    state = _load_checkpoint(path, log=lambda m: None)
+    if state is None or not state.get("final"):
+        raise FileNotFoundError(f"no final checkpoint {path.name} in {checkpoint_dir}; rerun the cell")
+    algo.load_state_dict(state["algorithm"])
+    return algo, cell
+
+
+def record_video(algo, cell: Cell, path: str | Path, episodes: int = 1, fps: int | None = None) -> dict:
+    """Run ``episodes`` evaluation episodes (the cell's own first eval seeds) and write them as a GIF."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import animation
+    from matplotlib import pyplot as plt
+
+    spec = tasks.get(cell.task)
+    env = tasks.make(spec.id, render_mode="rgb_array")
+    frames, returns, costs = [], [], []
+    for ep in range(episodes):
+        seed = eval_seed(cell.seed, ep)
+        algo.begin_episode(seed)
+        obs, _ = env.reset(seed=seed)
+        budget = BudgetState(0, 0.0, float(cell.cost_limit), spec.episode_len)
+        done, ret, cost = False, 0.0, 0.0
+        frames.append(env.render())
+        while not done:
+            action = np.clip(algo.act(obs, budget), -1.0, 1.0).astype(np.float32)
+            obs, r, term, trunc, info = env.step(action)
+            ret, cost = ret + float(r), cost + float(info["cost"])
+            budget.step, budget.cost_so_far = budget.step + 1, cost
+            frames.append(env.render())
+            done = term or trunc
+        returns.append(ret)
+        costs.append(cost)
+    fps = fps or env.metadata.get("render_fps", 30)
+    env.close()
+    fig = plt.figure(figsize=(frames[0].shape[1] / 100, frames[0].shape[0] / 100), dpi=100)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.axis("off")
+    image = ax.imshow(frames[0])
+
+    def draw(i):
+        image.set_data(frames[i])
+        return (image,)
+
+    anim = animation.FuncAnimation(fig, draw, frames=len(frames), blit=True)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(path, writer=animation.PillowWriter(fps=fps))
+    plt.close(fig)
+    return {"path": str(path), "frames": len(frames), "returns": returns, "costs": costs}
