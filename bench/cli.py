@@ -141,7 +141,7 @@ def prepare_datasets(cells: list) -> None:
 
 
 def cmd_run(args) -> int:
-    from bench.runner import run_grid
+    from bench.runner import pending, run_grid
     from bench.store import Store
     from leaderboard.table import render_markdown
 
@@ -151,7 +151,7 @@ def cmd_run(args) -> int:
     t0 = time.time()
     with Store(store_path) as store:
         print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
-        prepare_datasets(cells)
+        prepare_datasets(pending(cells, store))
         summary = run_grid(cells, store, store_path.parent / "checkpoints", workers=workers)
         keys = {c.key for c in cells}
         records = [r for r in store.records(status=None)
