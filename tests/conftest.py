@@ -6,6 +6,7 @@ import os
 
 import pytest
 
+import tasks
 from tasks.datasets import builder
 
 
@@ -32,3 +33,18 @@ def tiny_datasets(tmp_path_factory) -> dict[str, str]:
         for task in ("BallRun", "BallCircle"):
             paths[task] = str(builder.build(task, "quick", seed=0, out=out / f"{task}-tiny.hdf5"))
     return paths
+
+
+@pytest.fixture
+def make_env():
+    """tasks.make, closing every env the test opened."""
+    opened = []
+
+    def _make(task_id, **kwargs):
+        env = tasks.make(task_id, **kwargs)
+        opened.append(env)
+        return env
+
+    yield _make
+    for env in opened:
+        env.close()

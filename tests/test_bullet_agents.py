@@ -26,19 +26,6 @@ NEW_TASKS = {
 }
 
 
-@pytest.fixture
-def make_env():
-    opened = []
-
-    def _make(task_id, **kwargs):
-        env = tasks.make(task_id, **kwargs)
-        opened.append(env)
-        return env
-
-    yield _make
-    for env in opened:
-        env.close()
-
 
 def _total_mass(p, body) -> float:
     return sum(p.getDynamicsInfo(body, j)[0] for j in range(-1, p.getNumJoints(body)))

@@ -450,7 +450,6 @@ def test_grid_filter_covers_every_non_empty_cell():
 
 def test_grid_filter_spreads_over_the_plane():
     # a random subsample of this data would keep ~all from the dense cell; the filter balances cells
-    rng = np.random.default_rng(0)
     returns = np.concatenate([np.zeros(900), np.linspace(1, 100, 100)])
     costs = np.concatenate([np.zeros(900), np.linspace(1, 80, 100)])
     keep = grid_filter(returns, costs, 100, np.random.default_rng(0))

@@ -24,7 +24,7 @@ def test_tables_match_golden_files(name, render):
     path = GOLDEN / name
     if os.environ.get("O3BENCH_UPDATE_GOLDEN"):
         path.write_text(text)
-    assert text == path.read_text(), f"regenerate with O3BENCH_UPDATE_GOLDEN=1 if the change is intended"
+    assert text == path.read_text(), "regenerate with O3BENCH_UPDATE_GOLDEN=1 if the change is intended"
 
 
 def test_ranking_is_safe_first_then_reward():

@@ -22,20 +22,6 @@ from tasks.spec import BULLET_LIMITS, SAFETY_GYM_LIMITS
 BALL_TASKS = {"BallRun": (100, 7), "BallCircle": (200, 8)}
 
 
-@pytest.fixture
-def make_env():
-    """tasks.make, closing every env the test opened."""
-    opened = []
-
-    def _make(task_id, **kwargs):
-        env = tasks.make(task_id, **kwargs)
-        opened.append(env)
-        return env
-
-    yield _make
-    for env in opened:
-        env.close()
-
 
 def _rollout(env, seed, actions):
     obs, _ = env.reset(seed=seed)
