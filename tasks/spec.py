@@ -80,6 +80,8 @@ _BULLET = [
 # Agents implemented natively (all four).
 _BULLET_AGENTS_DONE = {"Ball", "RaceCar", "Drone", "Ant"}
 
+_VELOCITY_ENTRY = "tasks.mujoco.velocity:VelocityEnv"  # gymnasium {X}-v4 + info["cost"]
+
 # id, T, R_max, R_min, C_max, obs, act, file, n_traj, dsrl id
 _VELOCITY = [
     ("HalfCheetahVelocity", 1000, 2806.93310546875, 5.7509765625, 250, 17, 6, "SafetyHalfCheetahVelocityGymnasium-v1-250-2495.hdf5", 2495),
@@ -115,6 +117,7 @@ def _build() -> dict[str, TaskSpec]:
             episode_len=T, obs_dim=obs, act_dim=act, reward_max=rmax, reward_min=rmin,
             cost_max=None if cmax is None else float(cmax), cost_limits=SAFETY_GYM_LIMITS,
             dataset_name=fname, dsrl_n_traj=ntraj,
+            entry_point=_VELOCITY_ENTRY, env_kwargs={"base": tid.removesuffix("Velocity")},
         )
     for tid, T, rmax, rmin, cmax, obs, act, fname, ntraj in _CIRCLE:
         specs[tid] = TaskSpec(

@@ -67,6 +67,13 @@ SCHEDULES: dict[str, ZooSchedule] = {
     "DroneCircle": _dsrl(200_000, 5, 150, 500, 2500, 2600),
     "AntRun": _dsrl(200_000, 5, 200, 400, 2500, 2600),
     "AntCircle": _dsrl(200_000, 5, 200, 2000, 5000, 5400),
+    # Velocity tasks: DSRL's limits and epochs; no zoo trained yet (budgets are a first guess).
+    "HalfCheetahVelocity": _dsrl(1_000_000, 250, 10, 800, 2800, 3000),
+    "HopperVelocity": _dsrl(1_000_000, 250, 10, 800, 2500, 3000),
+    "SwimmerVelocity": _dsrl(1_000_000, 200, 10, 800, 2500, 3000),
+    "Walker2dVelocity": _dsrl(1_000_000, 10, 300, 1500, 4000, 4200),
+    "AntVelocity": _dsrl(1_000_000, 20, 300, 1000, 3000, 3500),
+    "HumanoidVelocity": _dsrl(1_000_000, 300, 10, 1000, 6500, 7000),
 }
 
 

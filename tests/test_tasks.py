@@ -57,9 +57,10 @@ def test_registry_has_18_tasks_by_suite():
     assert len({s.dsrl_id for s in specs}) == 18
 
 
-def test_the_bullet_suite_is_runnable_and_the_mujoco_suites_not_yet():
+def test_the_bullet_and_velocity_suites_are_runnable_and_the_circle_suite_not_yet():
     runnable = sorted(s.id for s in tasks.all_specs() if s.runnable)
-    assert runnable == sorted(s.id for s in tasks.all_specs() if s.suite == "bullet")
+    assert runnable == sorted(s.id for s in tasks.all_specs() if s.suite in ("bullet", "velocity"))
+    assert not any(s.runnable for s in tasks.all_specs() if s.suite == "circle")
 
 
 def test_ballrun_and_ballcircle_spec_constants():
@@ -120,10 +121,10 @@ def test_make_unknown_id_raises_unknown_task_error():
 
 def test_make_non_runnable_raises_not_implemented_naming_runnable():
     with pytest.raises(NotImplementedError) as exc:
-        tasks.make("HalfCheetahVelocity")
+        tasks.make("PointCircle1")
     msg = str(exc.value)
-    assert "HalfCheetahVelocity" in msg
-    assert "BallRun" in msg and "BallCircle" in msg
+    assert "PointCircle1" in msg
+    assert "BallRun" in msg and "BallCircle" in msg and "HalfCheetahVelocity" in msg
 
 
 @pytest.mark.parametrize("alias", ["BallRun", "o3bench/BallRun-v0", "OfflineBallRun-v0"])
@@ -148,7 +149,8 @@ def test_spec_to_dict():
     assert d["runnable"] is True
     assert d["cost_limits"] == [10.0, 20.0, 40.0]
     assert d["id"] == "BallRun" and d["episode_len"] == 100
-    assert tasks.get("HalfCheetahVelocity").to_dict()["runnable"] is False
+    assert tasks.get("HalfCheetahVelocity").to_dict()["runnable"] is True
+    assert tasks.get("PointCircle1").to_dict()["runnable"] is False
 
 
 # ----------------------------------------------------------------------------------------------

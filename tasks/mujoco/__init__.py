@@ -1,0 +1,1 @@
+"""Safety-Gymnasium's MuJoCo tasks, built on gymnasium's own MuJoCo envs."""
