@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import pytest
 
 import tasks
+from algorithms.core.sampling import TransitionData
 from tasks.datasets import builder
 
 
@@ -48,3 +50,16 @@ def make_env():
     yield _make
     for env in opened:
         env.close()
+
+
+def synthetic_data(n=2000, obs_dim=4, act_dim=2, cost=1.0, seed=0, episode=50) -> TransitionData:
+    """Random states and actions, reward obs0 + act0, a constant step cost, episodes of ``episode``."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
+    rew = (obs[:, 0] + act[:, 0]).astype(np.float32)
+    costs = np.full(n, cost, dtype=np.float32)
+    nxt = np.roll(obs, -1, axis=0)
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[episode - 1::episode] = True
+    return TransitionData(obs, act, rew, costs, nxt, np.zeros(n, dtype=bool), timeouts)

@@ -11,8 +11,8 @@ import torch
 import algorithms
 from algorithms.base import NonFiniteLoss, TaskContext, make_config
 from algorithms.core.exp3 import Exp3, theory_eta
-from algorithms.core.sampling import TransitionData
 from algorithms.o3srl import per_step_threshold
+from conftest import synthetic_data
 
 # ---------------------------------------------------------------- EXP3 on synthetic bandits
 
@@ -83,16 +83,7 @@ def test_exp3_rejects_bad_parameters():
 
 # ---------------------------------------------------------------- O3SRL
 
-def _data(n=2000, obs_dim=4, act_dim=2, cost=1.0, seed=0, episode=50):
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
-    act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
-    rew = (obs[:, 0] + act[:, 0]).astype(np.float32)
-    costs = np.full(n, cost, dtype=np.float32)
-    nxt = np.roll(obs, -1, axis=0)
-    timeouts = np.zeros(n, dtype=bool)
-    timeouts[episode - 1::episode] = True
-    return TransitionData(obs, act, rew, costs, nxt, np.zeros(n, dtype=bool), timeouts)
+_data = synthetic_data
 
 
 def _o3srl(overrides, cost_limit, steps=600, data=None, seed=0):

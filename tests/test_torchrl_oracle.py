@@ -17,8 +17,9 @@ pytest.importorskip("torchrl")
 import algorithms  # noqa: E402
 from algorithms.base import TaskContext, make_config  # noqa: E402
 from algorithms.core.oracles import ORACLES, TD3BCOracle  # noqa: E402
-from algorithms.core.sampling import Batch, TransitionData  # noqa: E402
+from algorithms.core.sampling import Batch  # noqa: E402
 from algorithms.core.torchrl_oracle import TorchRLTD3BCOracle  # noqa: E402
+from conftest import synthetic_data  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OBS, ACT, HIDDEN, N = 5, 3, 64, 128  # act_dim > 1, so a sum-vs-mean over action dimensions would show
@@ -35,17 +36,7 @@ def _one_thread():
     torch.set_num_threads(old)
 
 
-def _data(n=2000, obs_dim=4, act_dim=2, cost=1.0, seed=0, episode=50):
-    """The synthetic data of tests/test_algorithms.py."""
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
-    act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
-    rew = (obs[:, 0] + act[:, 0]).astype(np.float32)
-    costs = np.full(n, cost, dtype=np.float32)
-    nxt = np.roll(obs, -1, axis=0)
-    timeouts = np.zeros(n, dtype=bool)
-    timeouts[episode - 1::episode] = True
-    return TransitionData(obs, act, rew, costs, nxt, np.zeros(n, dtype=bool), timeouts)
+_data = synthetic_data
 
 
 def _o3srl(overrides, cost_limit=5.0, steps=100, data=None, seed=0):
