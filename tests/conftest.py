@@ -63,3 +63,20 @@ def synthetic_data(n=2000, obs_dim=4, act_dim=2, cost=1.0, seed=0, episode=50) -
     timeouts = np.zeros(n, dtype=bool)
     timeouts[episode - 1::episode] = True
     return TransitionData(obs, act, rew, costs, nxt, np.zeros(n, dtype=bool), timeouts)
+
+
+def train_o3srl(overrides: dict, cost_limit: float, steps: int, data=None, seed: int = 0):
+    """A small O3SRL (hidden 32, batch 64) trained ``steps`` gradient steps on synthetic data."""
+    import torch
+
+    import algorithms
+    from algorithms.base import TaskContext, make_config
+
+    cls = algorithms.get("o3srl")
+    cfg = make_config(cls.Config, {"total_steps": steps, "hidden": 32, "batch_size": 64, **overrides})
+    algo = cls(cfg, TaskContext("Synthetic", 4, 2, 50, cost_limit), seed)
+    data = algo.prepare(data if data is not None else synthetic_data())
+    gen = torch.Generator().manual_seed(seed + 1)
+    for _ in range(steps):
+        algo.update(data.sample(cfg.batch_size, gen))
+    return algo

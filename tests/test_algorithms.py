@@ -12,7 +12,7 @@ import algorithms
 from algorithms.base import NonFiniteLoss, TaskContext, make_config
 from algorithms.core.exp3 import Exp3, theory_eta
 from algorithms.o3srl import per_step_threshold
-from conftest import synthetic_data
+from conftest import synthetic_data, train_o3srl
 
 # ---------------------------------------------------------------- EXP3 on synthetic bandits
 
@@ -87,14 +87,7 @@ _data = synthetic_data
 
 
 def _o3srl(overrides, cost_limit, steps=600, data=None, seed=0):
-    cls = algorithms.get("o3srl")
-    cfg = make_config(cls.Config, {"total_steps": steps, "hidden": 32, "batch_size": 64, **overrides})
-    algo = cls(cfg, TaskContext("Synthetic", 4, 2, 50, cost_limit), seed)
-    data = algo.prepare(data if data is not None else _data())
-    gen = torch.Generator().manual_seed(seed + 1)
-    for _ in range(steps):
-        algo.update(data.sample(cfg.batch_size, gen))
-    return algo
+    return train_o3srl(overrides, cost_limit, steps, data, seed)
 
 
 def _expected_lambda(algo):

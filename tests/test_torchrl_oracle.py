@@ -15,11 +15,11 @@ import torch
 pytest.importorskip("torchrl")
 
 import algorithms  # noqa: E402
-from algorithms.base import TaskContext, make_config  # noqa: E402
+from algorithms.base import make_config  # noqa: E402
 from algorithms.core.oracles import ORACLES, TD3BCOracle  # noqa: E402
 from algorithms.core.sampling import Batch  # noqa: E402
 from algorithms.core.torchrl_oracle import TorchRLTD3BCOracle  # noqa: E402
-from conftest import synthetic_data  # noqa: E402
+from conftest import synthetic_data, train_o3srl  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OBS, ACT, HIDDEN, N = 5, 3, 64, 128  # act_dim > 1, so a sum-vs-mean over action dimensions would show
@@ -40,15 +40,7 @@ _data = synthetic_data
 
 
 def _o3srl(overrides, cost_limit=5.0, steps=100, data=None, seed=0):
-    cls = algorithms.get("o3srl")
-    cfg = make_config(cls.Config, {"total_steps": steps, "hidden": 32, "batch_size": 64,
-                                   "oracle": "torchrl_td3bc", **overrides})
-    algo = cls(cfg, TaskContext("Synthetic", 4, 2, 50, cost_limit), seed)
-    data = algo.prepare(data if data is not None else _data())
-    gen = torch.Generator().manual_seed(seed + 1)
-    for _ in range(steps):
-        algo.update(data.sample(cfg.batch_size, gen))
-    return algo
+    return train_o3srl({"oracle": "torchrl_td3bc", **overrides}, cost_limit, steps, data, seed)
 
 
 # ---------------------------------------------------------------- equivalence with the native oracle
