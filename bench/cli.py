@@ -246,6 +246,37 @@ def cmd_data(args) -> int:
     return 0
 
 
+def cmd_data_minari(args) -> int:
+    """`o3bench data export-minari` and `import-minari` (needs the `minari` extra)."""
+    import tasks
+    from tasks.datasets import builder
+
+    try:
+        from tasks.datasets.minari_io import _minari, export_minari, import_minari
+
+        _minari()
+    except ImportError as e:
+        raise UsageError(str(e)) from None
+    if args.data_cmd == "export-minari":
+        source, task = Path(args.source), None
+        if not source.exists():
+            if source.suffix in (".hdf5", ".h5") or os.sep in args.source:
+                raise UsageError(f"{source}: no such file; pass a dataset file or a task id")
+            task = tasks.get(args.source).id  # unknown ids raise with a suggestion
+            source = builder.resolve(task, args.profile, args.seed, build_missing=False)
+        mds = export_minari(source, args.minari_id, task=task, overwrite=args.overwrite, root=args.minari_root)
+        print(f"exported {source} as Minari dataset {mds.id}: {mds.total_episodes} episodes, {mds.total_steps} steps, "
+              f"costs in infos['cost'] (entry t + 1 = step t); {mds.storage.data_path}")
+        return 0
+    ds = import_minari(args.minari_id, args.out, cost_key=args.cost_key, root=args.minari_root,
+                       verify=not args.no_verify)
+    closed = ds.attrs.get("minari_timeouts_added")
+    print(f"imported Minari dataset {args.minari_id} to {ds.path}: {len(ds.episode_ends)} trajectories, {len(ds)} "
+          f"transitions, sha256 {ds.content_sha256()[:16]}"
+          + (f"; {closed} episode(s) ending neither terminated nor truncated got timeouts = 1" if closed else ""))
+    return 0
+
+
 def cmd_leaderboard(args) -> int:
     from bench.store import Store
     from leaderboard.table import EXTENSIONS, RENDERERS
@@ -353,6 +384,25 @@ def parser() -> argparse.ArgumentParser:
     i.add_argument("--plot", help="where to write the reward-cost scatter PNG (default: beside the file)")
     i.add_argument("--no-plot", action="store_true", help="skip the scatter PNG")
     d.set_defaults(func=cmd_data)
+    em = dsub.add_parser("export-minari", help="export a dataset (a task's built one, or a file) to Minari")
+    em.add_argument("source", metavar="TASK|PATH", help="an .hdf5 file, or a task id (its built dataset)")
+    em.add_argument("--id", dest="minari_id", required=True, metavar="ID",
+                    help="Minari dataset id, (namespace/)name-vN, e.g. o3bench/BallRun-quick-v0")
+    em.add_argument("--profile", default="quick", choices=["quick", "full"])
+    em.add_argument("--seed", type=int, default=0)
+    em.add_argument("--overwrite", action="store_true", help="replace a Minari dataset of the same id")
+    em.add_argument("--minari-root",
+                    help="Minari's dataset folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    em.set_defaults(func=cmd_data_minari)
+    im = dsub.add_parser("import-minari", help="import a Minari dataset (costs in infos) as a DSRL-format file")
+    im.add_argument("minari_id", metavar="ID")
+    im.add_argument("--out", required=True, help="the .hdf5 file to write")
+    im.add_argument("--cost-key", default="cost", help="the infos key holding the step cost (default: cost)")
+    im.add_argument("--no-verify", action="store_true",
+                    help="import even if the contents no longer match the sha256 recorded at export")
+    im.add_argument("--minari-root",
+                    help="Minari's dataset folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    im.set_defaults(func=cmd_data_minari)
 
     lb = sub.add_parser("leaderboard", help="regenerate the ranked tables from the store")
     lb.add_argument("--store", default=str(DEFAULT_STORE))
