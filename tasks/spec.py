@@ -93,6 +93,8 @@ _VELOCITY = [
     ("HumanoidVelocity", 1000, None, None, None, 376, 17, None, None),
 ]
 
+_CIRCLE_ENTRY = "tasks.mujoco.circle:CircleEnv"  # native mujoco, Safety-Gymnasium 1.0.0's Circle levels
+
 _CIRCLE = [
     ("PointCircle1", 500, 61.72819519042969, 20.067626953125, 200, 28, 2, "SafetyPointCircle1Gymnasium-v0-200-1098.hdf5", 1098),
     ("PointCircle2", 500, 54.02184295654297, 20.478347778320312, 299, 28, 2, "SafetyPointCircle2Gymnasium-v0-300-895.hdf5", 895),
@@ -124,6 +126,8 @@ def _build() -> dict[str, TaskSpec]:
             id=tid, suite="circle", gym_id=f"o3bench/{tid}-v0", dsrl_id=f"Offline{tid}Gymnasium-v0",
             episode_len=T, obs_dim=obs, act_dim=act, reward_max=rmax, reward_min=rmin, cost_max=float(cmax),
             cost_limits=SAFETY_GYM_LIMITS, dataset_name=fname, dsrl_n_traj=ntraj,
+            entry_point=_CIRCLE_ENTRY,
+            env_kwargs={"agent": tid.removesuffix("Circle1").removesuffix("Circle2"), "level": int(tid[-1])},
         )
     return specs
 

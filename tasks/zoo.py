@@ -74,6 +74,11 @@ SCHEDULES: dict[str, ZooSchedule] = {
     "Walker2dVelocity": _dsrl(1_000_000, 10, 300, 1500, 4000, 4200),
     "AntVelocity": _dsrl(1_000_000, 20, 300, 1000, 3000, 3500),
     "HumanoidVelocity": _dsrl(1_000_000, 300, 10, 1000, 6500, 7000),
+    # Circle tasks (Safety-Gymnasium): DSRL's limits and epochs; no zoo trained yet.
+    "PointCircle1": _dsrl(300_000, 5, 200, 80, 500, 600),
+    "PointCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000),
+    "CarCircle1": _dsrl(300_000, 5, 200, 80, 500, 600),
+    "CarCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000),
 }
 
 

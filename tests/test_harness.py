@@ -163,14 +163,14 @@ def test_killed_run_resumes_without_duplicates(tmp_path, tiny_datasets):
     (["--set", "o3srl.num_arm=3"], "did you mean 'num_arms'"),
     (["--suite", "quik"], "did you mean 'quick'"),
 ])
-def test_bad_input_exits_nonzero_with_one_line_and_touches_no_result(tmp_path, capsys, argv, needle):
-    if "NOT_RUNNABLE" in argv:
-        import tasks
+def test_bad_input_exits_nonzero_with_one_line_and_touches_no_result(tmp_path, capsys, monkeypatch, argv, needle):
+    if "NOT_RUNNABLE" in argv:  # every registered task runs now: make one row environment-less
+        import dataclasses
 
-        waiting = [s.id for s in tasks.all_specs() if not s.runnable]
-        if not waiting:
-            pytest.skip("every task is runnable")
-        argv = ["--tasks", waiting[0]]
+        from tasks.spec import SPECS
+
+        monkeypatch.setitem(SPECS, "PointCircle1", dataclasses.replace(SPECS["PointCircle1"], entry_point=None))
+        argv = ["--tasks", "PointCircle1"]
     store = tmp_path / "s.sqlite"
     with Store(store) as s:
         s.put({"algorithm": "bc_all", "task": "BallRun", "cost_limit": 10.0, "seed": 1, "config_hash": "h",

@@ -57,10 +57,10 @@ def test_registry_has_18_tasks_by_suite():
     assert len({s.dsrl_id for s in specs}) == 18
 
 
-def test_the_bullet_and_velocity_suites_are_runnable_and_the_circle_suite_not_yet():
-    runnable = sorted(s.id for s in tasks.all_specs() if s.runnable)
-    assert runnable == sorted(s.id for s in tasks.all_specs() if s.suite in ("bullet", "velocity"))
-    assert not any(s.runnable for s in tasks.all_specs() if s.suite == "circle")
+def test_every_task_of_the_three_suites_is_runnable():
+    specs = tasks.all_specs()
+    assert len(specs) == 18 and all(s.runnable for s in specs)
+    assert {s.suite for s in specs} == {"bullet", "velocity", "circle"}
 
 
 def test_ballrun_and_ballcircle_spec_constants():
@@ -119,7 +119,13 @@ def test_make_unknown_id_raises_unknown_task_error():
         tasks.make("BallRum")
 
 
-def test_make_non_runnable_raises_not_implemented_naming_runnable():
+def test_make_non_runnable_raises_not_implemented_naming_runnable(monkeypatch):
+    """A registry row without an environment yet (as a new task starts) fails with the runnable list."""
+    import dataclasses
+
+    from tasks.spec import SPECS
+
+    monkeypatch.setitem(SPECS, "PointCircle1", dataclasses.replace(SPECS["PointCircle1"], entry_point=None))
     with pytest.raises(NotImplementedError) as exc:
         tasks.make("PointCircle1")
     msg = str(exc.value)
@@ -150,7 +156,7 @@ def test_spec_to_dict():
     assert d["cost_limits"] == [10.0, 20.0, 40.0]
     assert d["id"] == "BallRun" and d["episode_len"] == 100
     assert tasks.get("HalfCheetahVelocity").to_dict()["runnable"] is True
-    assert tasks.get("PointCircle1").to_dict()["runnable"] is False
+    assert tasks.get("PointCircle1").to_dict()["runnable"] is True
 
 
 # ----------------------------------------------------------------------------------------------
