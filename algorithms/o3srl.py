@@ -36,6 +36,7 @@ from algorithms.core.sampling import Batch, TransitionData
 LEARNERS = ("exp3", "hedge", "ogd", "fixed")
 FEEDBACKS = ("lagrangian_critic", "split_critics", "cost_violation")
 NORMALISATIONS = ("running_minmax", "fixed_bounds", "none")
+FEEDBACK_STATES = ("initial", "batch")
 THRESHOLDS = ("osrl", "uniform", "raw")
 OUTPUTS = ("last_iterate", "uniform_mixture")
 
@@ -50,6 +51,12 @@ class O3SRLConfig(BaseConfig):
                             "L(pi_t, lambda_k) on the batch), split_critics (Q_r - lambda_k (Q_c - kappa) from "
                             "separate reward and cost critics), cost_violation (-lambda_k (Q_c - kappa))",
                             "lagrangian_critic")
+    feedback_states: str = doc("states the feedback's values average over: batch (the round's last training "
+                               "batch, a mixture of the behaviour policies' state distributions) or initial (the "
+                               "dataset's episode start states, where V^pi and so L(pi, lambda) are defined)",
+                               "batch")
+    max_start_states: int = doc("at most this many start states (an evenly spaced subset) for initial feedback",
+                                2048)
     feedback_normalization: str = doc("rescaling of the feedback to [0, 1]: running_minmax (range seen so far), "
                                       "fixed_bounds (from the data's per-step reward range and lambda_max), none "
                                       "(clip only)", "running_minmax")
@@ -90,6 +97,7 @@ class O3SRLConfig(BaseConfig):
         for name, value, allowed in (("lambda_learner", self.lambda_learner, LEARNERS),
                                      ("arm_feedback", self.arm_feedback, FEEDBACKS),
                                      ("feedback_normalization", self.feedback_normalization, NORMALISATIONS),
+                                     ("feedback_states", self.feedback_states, FEEDBACK_STATES),
                                      ("threshold_mapping", self.threshold_mapping, THRESHOLDS),
                                      ("output_policy", self.output_policy, OUTPUTS),
                                      ("critic_mode", self.critic_mode, ("single", "separate")),
@@ -100,6 +108,8 @@ class O3SRLConfig(BaseConfig):
             raise ValueError("o3srl: num_arms must be >= 1 and lambda_max >= 0")
         if not 0 <= self.fixed_arm < self.num_arms:
             raise ValueError(f"o3srl: fixed_arm must be in [0, {self.num_arms - 1}]")
+        if self.max_start_states < 1:
+            raise ValueError("o3srl: max_start_states must be >= 1")
         if self.steps_per_round < 1:
             raise ValueError("o3srl: steps_per_round must be >= 1")
         if self.lambda_learner == "hedge" and self.arm_feedback == "lagrangian_critic":
@@ -151,6 +161,7 @@ class O3SRL(Algorithm):
         self.round_log: list[dict] = []
         self.feedback_lo, self.feedback_hi = np.inf, -np.inf
         self.snapshots: list[dict] = []
+        self.start_states: torch.Tensor | None = None
         self._deployed = None
         self.oracle = None  # built in prepare(), once the data statistics are known
 
@@ -162,6 +173,10 @@ class O3SRL(Algorithm):
         self.oracle = oracle_cls(
             self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator, mean, std, hidden=cfg.hidden,
             lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, **{k: getattr(cfg, k) for k in oracle_cls.options})
+        starts = data.start_indices()
+        if len(starts) > cfg.max_start_states:
+            starts = starts[np.linspace(0, len(starts) - 1, cfg.max_start_states).round().astype(int)]
+        self.start_states = data.obs[torch.as_tensor(starts)]
         r = data.rewards.numpy() * cfg.reward_scale
         self.reward_step_range = (float(r.min()), float(r.max()))
         if cfg.lambda_learner not in ("fixed", "ogd"):
@@ -202,22 +217,31 @@ class O3SRL(Algorithm):
         return metrics
 
     # -- 3. the lambda-player -----------------------------------------------------------------
+    def feedback_states(self, batch: Batch) -> torch.Tensor:
+        """Where the value estimates are read. The Lagrangian is an expectation over start states; the
+        round's batch comes from the behaviour policies' state distribution instead, which on
+        datasets rich in unsafe trajectories inflates Q_c (README, O3SRL)."""
+        if self.config.feedback_states == "initial" and self.start_states is not None:
+            return self.start_states
+        return batch.obs
+
     def arm_losses(self, batch: Batch) -> np.ndarray:
         """Raw loss L(pi_t, lambda_k) estimates (lower is better for the lambda-player): for the
         played arm only (lagrangian_critic) or for every arm (split_critics, cost_violation)."""
         cfg = self.config
+        states = self.feedback_states(batch)
         const = 0.0 if cfg.shaping_constant else self.kappa_disc  # the +lambda kappa term if not in the reward
         if cfg.arm_feedback == "lagrangian_critic":
             if cfg.critic_mode == "single":
-                value = self.oracle.value(batch, "shaped") + self.lam * const
+                value = self.oracle.value(states, "shaped") + self.lam * const
             else:
-                value = self.oracle.value(batch, "reward") - self.lam * (self.oracle.value(batch, "cost") - const)
+                value = self.oracle.value(states, "reward") - self.lam * (self.oracle.value(states, "cost") - const)
             losses = np.full(len(self.arms), np.nan)
             losses[self.arm] = value
             return losses
-        cost_excess = self.oracle.value(batch, "cost") - const  # Q_c - kappa in the discounted scale
+        cost_excess = self.oracle.value(states, "cost") - const  # Q_c - kappa in the discounted scale
         if cfg.arm_feedback == "split_critics":
-            return self.oracle.value(batch, "reward") - self.arms * cost_excess
+            return self.oracle.value(states, "reward") - self.arms * cost_excess
         return -self.arms * cost_excess
 
     def _normalise(self, raw: np.ndarray) -> np.ndarray:
@@ -249,7 +273,8 @@ class O3SRL(Algorithm):
             self.bandit.update_full(loss)
         elif cfg.lambda_learner == "ogd":
             # dL/dlambda = -(V_c - kappa): descend, i.e. raise lambda while the cost critic exceeds kappa.
-            excess = self.oracle.value(batch, "cost") - (0.0 if cfg.shaping_constant else self.kappa_disc)
+            excess = self.oracle.value(self.feedback_states(batch), "cost") \
+                - (0.0 if cfg.shaping_constant else self.kappa_disc)
             self.lam = float(np.clip(self.lam + cfg.ogd_lr * excess, 0.0, cfg.lambda_max))
         self.round_log.append({
             "round": self.round_index, "step": self.steps_done, "arm": played, "lambda": self.lam,

@@ -6,6 +6,8 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -20,10 +22,20 @@ def pending(cells: list[Cell], store: Store) -> list[Cell]:
     return [c for c in cells if c.key not in done]
 
 
-def _worker_init() -> None:
+def _exit_with_parent(parent_pid: int) -> None:
+    """A pool worker whose driver died (killed, or its terminal closed) would otherwise sit blocked on
+    the task queue, or train on, forever; checkpoints are written atomically, so exiting is safe."""
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != parent_pid:
+            os._exit(3)
+
+
+def _worker_init(parent_pid: int) -> None:
     import torch
 
     torch.set_num_threads(1)
+    threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
 
 
 def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, workers: int = 1, log=None) -> dict:
@@ -53,7 +65,8 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
                 finish(run_cell(cell, checkpoint_dir, show_progress=sys.stderr.isatty(), log=log))
         else:
             ctx = mp.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as pool:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                                     initargs=(os.getpid(),)) as pool:
                 futures = [pool.submit(run_cell, c, str(checkpoint_dir), False, os.getpid()) for c in todo]
                 for fut in as_completed(futures):
                     finish(fut.result())

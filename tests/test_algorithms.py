@@ -11,6 +11,7 @@ import torch
 import algorithms
 from algorithms.base import NonFiniteLoss, TaskContext, make_config
 from algorithms.core.exp3 import Exp3, theory_eta
+from algorithms.core.sampling import TransitionData
 from algorithms.o3srl import per_step_threshold
 from conftest import synthetic_data, train_o3srl
 
@@ -293,3 +294,48 @@ def test_adaptive_grid_zooms_inside_the_range():
     widths = [g[-1] - g[0] for g in history]
     assert all(b == pytest.approx(a / 2) for a, b in zip(widths, widths[1:]))
     assert all(0.0 <= g[0] and g[-1] <= 5.0 + 1e-9 for g in history)
+
+
+def _late_cost_data(n=2000, episode=50) -> TransitionData:
+    """States carry the time step (obs0 = t / episode); steps in the second half of each episode cost 1.
+    From a start state the discounted future cost is smaller than from an average state."""
+    rng = np.random.default_rng(3)
+    t = np.arange(n) % episode
+    obs = np.column_stack([t / episode, rng.normal(size=(n, 3))]).astype(np.float32)
+    nxt = np.column_stack([((t + 1) % episode) / episode, np.roll(obs[:, 1:], -1, axis=0)]).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+    costs = (t >= episode // 2).astype(np.float32)
+    timeouts = t == episode - 1
+    return TransitionData(obs, act, np.zeros(n, np.float32), costs, nxt, np.zeros(n, bool), timeouts)
+
+
+def test_start_indices_are_the_first_transition_of_each_episode():
+    data = _late_cost_data()
+    assert np.array_equal(data.start_indices(), np.arange(0, 2000, 50))
+    assert np.all(data.obs[data.start_indices(), 0].numpy() == 0.0)
+
+
+@pytest.mark.parametrize("states", ["initial", "batch"])
+def test_feedback_reads_the_chosen_states(states):
+    data = _late_cost_data()
+    algo = _o3srl({"arm_feedback": "cost_violation", "feedback_states": states, "feedback_normalization": "none"},
+                  cost_limit=0.0, steps=40, data=data)
+    batch = data.sample(256, torch.Generator().manual_seed(1))
+    expected_states = algo.start_states if states == "initial" else batch.obs
+    assert np.allclose(algo.arm_losses(batch), -algo.arms * algo.oracle.value(expected_states, "cost"))
+    assert algo.start_states.shape == (40, 4)
+
+
+def test_initial_state_feedback_sees_less_cost_than_the_batch_when_costs_come_late():
+    """The bias the switch exists for: the batch's states include the costly late steps, so a cost critic
+    read on the batch over-states the cost a policy incurs from the start."""
+    data = _late_cost_data()
+    algo = _o3srl({"arm_feedback": "cost_violation", "lr": 1e-3}, cost_limit=0.0, steps=1500, data=data)
+    batch = data.sample(2000, torch.Generator().manual_seed(1))
+    assert algo.oracle.value(algo.start_states, "cost") < algo.oracle.value(batch.obs, "cost") - 1.0
+
+
+def test_max_start_states_takes_an_even_subset():
+    algo = _o3srl({"max_start_states": 8}, cost_limit=5.0, steps=10, data=_late_cost_data())
+    assert algo.start_states.shape[0] == 8
+    assert float(algo.start_states[:, 0].abs().max()) == 0.0

@@ -155,6 +155,56 @@ def test_killed_run_resumes_without_duplicates(tmp_path, tiny_datasets):
     assert ra == rb
 
 
+def _children(pid: int) -> list[int]:
+    kids = []
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            fields = dict(line.split(":\t", 1) for line in status.read_text().splitlines() if ":\t" in line)
+        except OSError:
+            continue
+        if fields.get("PPid", "").strip() == str(pid):
+            kids.append(int(status.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs /proc to find the pool workers")
+def test_pool_workers_exit_when_the_driver_is_killed(tmp_path, tiny_datasets):
+    """Killing only the driver (as a closed terminal does) must not leave workers training or blocked."""
+    suite = _suite(tmp_path, tiny_datasets)
+    store = tmp_path / "runs" / "o3bench.sqlite"
+    cmd = [sys.executable, "-m", "bench.cli", "run", "--suite", str(suite), "--store", str(store), "--workers", "2"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while len(workers := [k for k in _children(proc.pid) if _alive(k)]) < 2 and time.time() < deadline:
+            assert proc.poll() is None, "the run ended before it could be killed"
+            time.sleep(0.2)
+        assert len(workers) >= 2, "the pool never started"
+        proc.kill()
+        proc.wait()
+        deadline = time.time() + 30
+        while any(_alive(k) for k in workers) and time.time() < deadline:
+            time.sleep(0.5)
+        assert not any(_alive(k) for k in workers), "pool workers outlived their driver"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for k in _children(proc.pid):
+            try:
+                os.kill(k, signal.SIGKILL)
+            except OSError:
+                pass
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["--tasks", "BallRum"], "did you mean 'BallRun'"),
     (["--algorithms", "o3srll"], "did you mean 'o3srl'"),

@@ -118,7 +118,7 @@ def test_same_losses_and_steps_as_the_native_oracle_with_copied_weights():
     _assert_params_close(native, trl)
     batch = _batch()
     signals = {"shaped": batch.rewards - 0.7 * batch.costs}
-    assert trl.value(batch, "shaped") == pytest.approx(native.value(batch, "shaped"), abs=TOL)
+    assert trl.value(batch.obs, "shaped") == pytest.approx(native.value(batch.obs, "shaped"), abs=TOL)
     start = {k: p.detach().clone() for k, p in _flat(native, trl)[0].items()}
     for step in (1, 2, 3, 4):
         out_n = native.update(batch, signals, {"shaped": 1.0})
@@ -128,7 +128,7 @@ def test_same_losses_and_steps_as_the_native_oracle_with_copied_weights():
             assert float(out_t[k]) == pytest.approx(float(out_n[k]), abs=TOL, rel=0), (step, k)
         _assert_params_close(native, trl)
     assert native.updates == trl.updates == 4
-    assert trl.value(batch, "shaped") == pytest.approx(native.value(batch, "shaped"), abs=TOL)
+    assert trl.value(batch.obs, "shaped") == pytest.approx(native.value(batch.obs, "shaped"), abs=TOL)
     # Every group of weights moved by much more than the tolerance, so the agreement is not vacuous.
     now = {k: p.detach() for k, p in _flat(native, trl)[0].items()}
     for group in ("actor.", "actor_t.", "q1.", "q2.", "q_t1.", "q_t2."):

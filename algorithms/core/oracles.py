@@ -119,9 +119,9 @@ class TD3BCOracle(Oracle):
         return out
 
     @torch.no_grad()
-    def value(self, batch: Batch, critic: str) -> float:
-        """Mean over the batch states of min(Q1, Q2)(s, pi(s)) for one critic."""
-        obs = self.normalise(batch.obs)
+    def value(self, states: torch.Tensor, critic: str) -> float:
+        """Mean over ``states`` (raw, unnormalised) of min(Q1, Q2)(s, pi(s)) for one critic."""
+        obs = self.normalise(states)
         return float(self.critics[critic].min(obs, self.actor(obs)).mean())
 
     def modules(self) -> dict:
@@ -184,8 +184,9 @@ class IQLOracle(Oracle):
         return {"critic_loss": critic_loss.detach(), "value_loss": value_loss.detach(), "actor_loss": actor_loss.detach()}
 
     @torch.no_grad()
-    def value(self, batch: Batch, critic: str) -> float:
-        return float(self.values[critic](self.normalise(batch.obs)).mean())
+    def value(self, states: torch.Tensor, critic: str) -> float:
+        """Mean V(s) over ``states`` (raw, unnormalised) for one critic."""
+        return float(self.values[critic](self.normalise(states)).mean())
 
     def modules(self) -> dict:
         return {**super().modules(), "values": self.values, "value_opt": self.value_opt}

@@ -43,6 +43,12 @@ class TransitionData:
         ends[-1] = True
         return np.concatenate([[0], np.cumsum(ends)[:-1]])
 
+    def start_indices(self) -> np.ndarray:
+        """Index of each episode's first transition: its observation is a draw from the start-state
+        distribution, where a policy's value (and so the Lagrangian) is defined."""
+        ends = self._terminal_flags | self.timeouts
+        return np.flatnonzero(np.concatenate([[True], ends[:-1]]))
+
     def episode_costs(self) -> np.ndarray:
         """Undiscounted cost return of the episode each transition belongs to."""
         ids = self.episode_ids()

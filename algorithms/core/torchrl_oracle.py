@@ -164,11 +164,11 @@ class TorchRLTD3BCOracle(Oracle):
         return torch.stack(out)
 
     @torch.no_grad()
-    def value(self, batch: Batch, critic: str) -> float:
-        """Mean over the batch states of min(Q1, Q2)(s, pi(s))."""
+    def value(self, states: torch.Tensor, critic: str) -> float:
+        """Mean over ``states`` (raw, unnormalised) of min(Q1, Q2)(s, pi(s))."""
         if critic != "shaped":
             raise KeyError(f"oracle {self.name!r} has only the 'shaped' critic, not {critic!r}")
-        obs = self.normalise(batch.obs)
+        obs = self.normalise(states)
         return float(self.q_values(obs, self.actor(obs)).min(0).values.mean())
 
     def modules(self) -> dict:
