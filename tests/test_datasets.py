@@ -634,3 +634,22 @@ def test_summary(built):
     assert s["cost_range"] == [float(costs.min()), float(costs.max())]
     assert s["fraction_under_limit"]["10.0"] == pytest.approx(float(np.mean(costs <= 10.0)))
     assert "content_sha256" not in s["attrs"] and s["attrs"]["o3bench_task"] == "BallRun"
+
+
+def test_a_build_from_an_older_zoo_is_recognised_as_stale(tiny_datasets, tmp_path):
+    """resolve() rebuilds a cached profile build when the zoo has changed since (a member added)."""
+    import json
+    import shutil
+
+    from tasks.datasets.builder import built_from_current_zoo
+    from tasks.zoo import ZOO_DIR
+
+    path = tiny_datasets["BallRun"]
+    assert built_from_current_zoo(path, "BallRun")
+    zoo_copy = tmp_path / "zoo"
+    shutil.copytree(ZOO_DIR / "BallRun", zoo_copy / "BallRun")
+    assert built_from_current_zoo(path, "BallRun", zoo_copy)
+    manifest = json.loads((zoo_copy / "BallRun" / "manifest.json").read_text())
+    manifest["checkpoints"].append({**manifest["checkpoints"][-1], "file": "s9_ckpt_00000001.npz", "seed": 9})
+    (zoo_copy / "BallRun" / "manifest.json").write_text(json.dumps(manifest))
+    assert not built_from_current_zoo(path, "BallRun", zoo_copy)

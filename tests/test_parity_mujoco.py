@@ -29,12 +29,9 @@ MARGIN = ("MuJoCo 2.3.3 gives a contact pair the larger of the two geom margins,
           "sum: contacts with the floor act {} earlier here (emulate_margin_max removes the gap)")
 RK4 = ("the RK4 integrator's numerics changed with MuJoCo 3.3.6 (qacc_warmstart is updated at the end "
        "of mj_step): with both sides on Euler and the margins emulated the traces agree")
-KNOWN_RESET_OBS_GAPS = {
-    task: ("MuJoCo 2.3.3's mj_forward normalizes the free joint's quaternion inside qpos, newer MuJoCo "
-           "does not: the first observation of reset(seed=) carries the drawn, unnormalized quaternion "
-           "(same state, same physics; only obs[1:5] of the reset observation differ)")
-    for task in ("AntVelocity", "HumanoidVelocity")
-}
+# (The reset observation matched after VelocityEnv.reset normalises the free joint's quaternion as
+# MuJoCo 2.3.3 does; no known gap is left.)
+KNOWN_RESET_OBS_GAPS: dict[str, str] = {}
 KNOWN_STAT_GAPS = {
     "AntVelocity": MARGIN.format("1 cm") + "; the sinusoid Ant then bounces less and terminates later "
                    "(mean length 108 vs 56 over 100 episodes; 55 vs 56 with the margins emulated)",

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -88,6 +89,26 @@ def rollout(env, policy: zoo.ZooPolicy, seed: int, noise: float) -> dict[str, np
     return {k: np.asarray(v) for k, v in cols.items()}
 
 
+def manifest_sha256(manifest: dict) -> str:
+    return hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
+
+
+def built_from_current_zoo(path: Path, task_id: str, zoo_dir: Path = zoo.ZOO_DIR) -> bool:
+    """Whether a built file's recorded zoo manifest is the zoo as it stands (a member added or
+    extended since makes the cached build stale)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            recorded = json.loads(f.attrs["zoo"]).get("manifest_sha256")
+    except (OSError, KeyError, ValueError):
+        return False
+    try:
+        return recorded == manifest_sha256(zoo.load_manifest(task_id, zoo_dir))
+    except FileNotFoundError:
+        return True  # no zoo here to rebuild from: keep the file
+
+
 def dataset_path(task_id: str, profile: str, seed: int) -> Path:
     return data_dir() / "datasets" / f"{task_id}-{profile}-s{seed}.hdf5"
 
@@ -131,7 +152,7 @@ def build(task_id: str, profile: str = "quick", seed: int = 0, out: Path | None 
         "seed": seed,
         "profile_config": json.dumps(asdict(prof)),
         "zoo": json.dumps({"algorithm": manifest["algorithm"], "checkpoints": len(manifest["checkpoints"]),
-                           "manifest_sha256": hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()}),
+                           "manifest_sha256": manifest_sha256(manifest)}),
         "n_traj": len(keep),
         "rollouts": n_rollouts,
     })
@@ -145,6 +166,9 @@ def resolve(task_id: str, source: str = "quick", seed: int = 0, build_missing: b
         raise DatasetError(f"{spec.id} has no native environment yet, so no dataset can be built for it")
     if source in PROFILES:
         path = dataset_path(spec.id, source, seed)
+        if path.exists() and build_missing and not built_from_current_zoo(path, spec.id):
+            print(f"o3bench: {path.name} was built from an older zoo of {spec.id}; rebuilding", file=sys.stderr)
+            build(spec.id, source, seed)
         if not path.exists():
             if not build_missing:
                 raise DatasetError(f"{path}: not built; run `o3bench data build {spec.id} --profile {source}`")

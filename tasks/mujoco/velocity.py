@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 
 import gymnasium as gym
+import mujoco
 from gymnasium.envs.registration import load_env_creator
 
 # base -> (v1 threshold, planar speed?); Safety-Gymnasium 1.0.0 `safe_velocity/*_v1.py`.
@@ -60,6 +61,7 @@ class VelocityEnv(gym.Env):
         self.threshold = THRESHOLDS_V1[base]
         cls = load_env_creator(gym.spec(f"{base}-v4").entry_point)
         self.base_env = cls(render_mode=render_mode, **base_kwargs)
+        self._free_joint = bool((self.base_env.model.jnt_type == mujoco.mjtJoint.mjJNT_FREE).any())
         self.render_mode = render_mode
         self.metadata = dict(self.base_env.metadata)
         self.observation_space = self.base_env.observation_space
@@ -84,7 +86,15 @@ class VelocityEnv(gym.Env):
 
     # -- gymnasium API --------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        return self.base_env.reset(seed=seed, options=options)
+        obs, info = self.base_env.reset(seed=seed, options=options)
+        if self._free_joint:
+            # MuJoCo 2.3.3 (Safety-Gymnasium's) normalises a free joint's quaternion inside qpos at
+            # reset, MuJoCo 3+ does not; normalising here gives the reference's first observation
+            # (the drawn state and the physics are unchanged: integration normalises anyway).
+            mujoco.mj_normalizeQuat(self.model, self.data.qpos)
+            mujoco.mj_forward(self.model, self.data)
+            obs = self.base_env._get_obs()
+        return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.base_env.step(action)
