@@ -339,3 +339,13 @@ def test_max_start_states_takes_an_even_subset():
     algo = _o3srl({"max_start_states": 8}, cost_limit=5.0, steps=10, data=_late_cost_data())
     assert algo.start_states.shape[0] == 8
     assert float(algo.start_states[:, 0].abs().max()) == 0.0
+
+
+def test_critic_bias_tool_reads_batch_and_start_state_estimates(tiny_datasets):
+    from bench.critic_bias import measure
+
+    out = measure("BallCircle", arm=4, steps=40, cost_limit=5.0, episodes=1, dataset=tiny_datasets["BallCircle"])
+    assert out["lambda"] == 5.0 and [r["step"] for r in out["trace"]] == [10, 20, 30, 40]
+    values = [v for r in out["trace"] for v in (r["Qc_minus_kappa_batch"], r["Qc_minus_kappa_start"])]
+    assert all(np.isfinite(values)) and np.isfinite(out["realised_discounted_cost_minus_kappa"])
+    assert out["episode_cost"] >= 0 and 0 <= out["dataset_cost_rate"] <= 1

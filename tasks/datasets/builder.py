@@ -32,6 +32,10 @@ class Profile:
     noise_levels: tuple[float, ...]  # multiples of each checkpoint's own action std
 
 
+# The full profile copies the DSRL file's trajectory count; a task DSRL has no file for
+# (HumanoidVelocity) gets this many.
+NO_DSRL_FILE_N_TRAJ = 1000
+
 PROFILES = {
     "quick": Profile("quick", n_traj=200, oversample=1.5, noise_levels=(0.0, 0.5, 1.0, 2.0)),
     "full": Profile("full", n_traj=None, oversample=1.5, noise_levels=(0.0, 0.5, 1.0, 2.0)),
@@ -122,7 +126,7 @@ def build(task_id: str, profile: str = "quick", seed: int = 0, out: Path | None 
     prof = PROFILES[profile]
     policies = zoo.load_zoo(spec.id, zoo_dir)
     manifest = zoo.load_manifest(spec.id, zoo_dir)
-    target = prof.n_traj or spec.dsrl_n_traj
+    target = prof.n_traj or spec.dsrl_n_traj or NO_DSRL_FILE_N_TRAJ
     n_rollouts = int(math.ceil(prof.oversample * target))
     env = tasks.make(spec.id)
     episodes, returns, costs = [], [], []
