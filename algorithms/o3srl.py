@@ -43,7 +43,8 @@ OUTPUTS = ("last_iterate", "uniform_mixture")
 
 @dataclass
 class O3SRLConfig(BaseConfig):
-    oracle: str = doc("offline RL oracle: td3bc, iql, or torchrl_td3bc (the optional TorchRL backend)", "td3bc")
+    oracle: str = doc("offline RL oracle: td3bc, iql, or the optional TorchRL backend torchrl_td3bc / "
+                      "torchrl_iql (the latter with iql_actor = gaussian)", "td3bc")
     lambda_learner: str = doc("lambda-player: exp3 (bandit over arms), hedge (full information over arms, needs "
                               "split_critics feedback), ogd (projected gradient on continuous lambda), fixed "
                               "(one arm, the fixed-lambda baseline)", "exp3")
@@ -91,6 +92,9 @@ class O3SRLConfig(BaseConfig):
     alpha: float = doc("TD3+BC alpha", 2.5)
     expectile: float = doc("IQL expectile", 0.7)
     beta: float = doc("IQL inverse temperature", 3.0)
+    iql_actor: str = doc("IQL policy extraction: deterministic (advantage-weighted MSE) or gaussian (the paper's "
+                         "advantage-weighted log-likelihood, tanh-bounded mean, state-independent log-std; deploys "
+                         "the mean; required by torchrl_iql)", "deterministic")
 
     def validate(self) -> None:
         super().validate()
@@ -101,6 +105,7 @@ class O3SRLConfig(BaseConfig):
                                      ("threshold_mapping", self.threshold_mapping, THRESHOLDS),
                                      ("output_policy", self.output_policy, OUTPUTS),
                                      ("critic_mode", self.critic_mode, ("single", "separate")),
+                                     ("iql_actor", self.iql_actor, ("deterministic", "gaussian")),
                                      ("grid", self.grid, ("uniform", "adaptive")), ("oracle", self.oracle, tuple(ORACLES))):
             if value not in allowed:
                 raise ValueError(f"o3srl: {name} = {value!r} is not one of {', '.join(allowed)}")

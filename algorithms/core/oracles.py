@@ -128,23 +128,67 @@ class TD3BCOracle(Oracle):
         return {**super().modules(), "actor_target": self.actor_target}
 
 
+class GaussianActor(torch.nn.Module):
+    """IQL's stochastic policy: N(tanh(net(s)), diag(exp(log_std))^2), log_std a state-independent
+    parameter clamped to [-20, 2] (the IQL paper's continuous-control policy, as in CORL's IQL
+    ``GaussianPolicy``: tanh-bounded mean, no tanh squashing of samples, so data actions at +-1 keep a
+    finite log-likelihood). ``forward`` returns the mean, which is also the mode: the deterministic
+    action that is deployed and evaluated. ``net`` is the same 2-layer MLP a ``DeterministicActor``
+    holds, so both actors start from the same weights; ``log_std`` starts at 0."""
+
+    log_std_min, log_std_max = -20.0, 2.0
+
+    def __init__(self, net: torch.nn.Module, act_dim: int) -> None:
+        super().__init__()
+        self.net = net
+        self.log_std = torch.nn.Parameter(torch.zeros(act_dim))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs))
+
+    def loc_scale(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self(obs)
+        return loc, self.log_std.clamp(self.log_std_min, self.log_std_max).exp().expand_as(loc)
+
+    def dist(self, obs: torch.Tensor) -> torch.distributions.Distribution:
+        return independent_normal(*self.loc_scale(obs))
+
+
+def independent_normal(loc: torch.Tensor, scale: torch.Tensor) -> torch.distributions.Distribution:
+    """A diagonal Gaussian whose log_prob sums over the action dimensions."""
+    return torch.distributions.Independent(torch.distributions.Normal(loc, scale), 1)
+
+
 class IQLOracle(Oracle):
     """IQL (Kostrikov et al. 2022): expectile V, TD Q on V(s'), advantage-weighted behaviour cloning.
 
     Defaults from the paper: expectile 0.7, inverse temperature beta 3, weights clipped at 100,
-    lr 3e-4, tau 0.005, 2 x 256 MLPs. The actor is deterministic with an advantage-weighted MSE
-    (CORL's deterministic variant), so the deployed policy is a plain s -> a map like TD3+BC's.
-    ``value`` is the mean V(s) of a critic: IQL's own estimate of the in-support optimum.
+    lr 3e-4, tau 0.005, 2 x 256 MLPs. ``iql_actor`` picks the policy extraction:
+
+    - ``"deterministic"`` (default): a deterministic actor with an advantage-weighted MSE,
+      mean_b w_b ||pi(s_b) - a_b||^2 (CORL's deterministic variant), so the deployed policy is a plain
+      s -> a map like TD3+BC's;
+    - ``"gaussian"``: the paper's extraction, -mean_b w_b log pi(a_b | s_b) with the
+      ``GaussianActor`` above (tanh-bounded mean, state-independent log-std); it deploys the mean.
+      This is the objective of TorchRL's ``IQLLoss`` (oracle ``torchrl_iql``).
+
+    w_b = min(exp(beta A_b), 100), A = sum_k w_k (min(Q1, Q2)_target(s, a) - V(s)), detached. ``value``
+    is the mean V(s) of a critic: IQL's own estimate of the in-support optimum.
     """
 
-    options = ("expectile", "beta")
+    options = ("expectile", "beta", "iql_actor")
+    actor_kinds = ("deterministic", "gaussian")
 
     def __init__(self, *args, expectile: float = 0.7, beta: float = 3.0, max_weight: float = 100.0,
-                 **kwargs) -> None:
-        self.expectile, self.beta, self.max_weight = expectile, beta, max_weight
+                 iql_actor: str = "deterministic", **kwargs) -> None:
+        if iql_actor not in self.actor_kinds:
+            raise ValueError(f"iql_actor = {iql_actor!r} is not one of {', '.join(self.actor_kinds)}")
+        self.expectile, self.beta, self.max_weight, self.iql_actor = expectile, beta, max_weight, iql_actor
         super().__init__(*args, **kwargs)
 
     def _build(self) -> None:
+        if self.iql_actor == "gaussian":  # the same MLP (no extra draws), plus a log-std parameter
+            self.actor = GaussianActor(self.actor.net, self.act_dim)
         self.values = torch.nn.ModuleDict({n: mlp(self.obs_dim, 1, self.hidden) for n in self.critic_names})
         self.value_opt = torch.optim.Adam(self.values.parameters(), lr=self.lr)
 
@@ -175,7 +219,10 @@ class IQLOracle(Oracle):
         critic_loss.backward()
         self.critic_opt.step()
         weights = torch.exp(self.beta * advantage).clamp(max=self.max_weight)
-        actor_loss = (weights * (self.actor(obs) - batch.actions).pow(2).sum(-1)).mean()
+        if self.iql_actor == "gaussian":
+            actor_loss = -(weights * self.actor.dist(obs).log_prob(batch.actions)).mean()
+        else:
+            actor_loss = (weights * (self.actor(obs) - batch.actions).pow(2).sum(-1)).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
@@ -210,4 +257,6 @@ ORACLES = {
     "iql": IQLOracle,
     # TorchRL's TD3BCLoss behind the same interface (pip install 'o3bench[torchrl]').
     "torchrl_td3bc": LazyOracle("algorithms.core.torchrl_oracle:TorchRLTD3BCOracle", TD3BCOracle.options),
+    # TorchRL's IQLLoss, equal to the native iql with iql_actor = "gaussian" (which it requires).
+    "torchrl_iql": LazyOracle("algorithms.core.torchrl_iql_oracle:TorchRLIQLOracle", IQLOracle.options),
 }
