@@ -70,41 +70,22 @@ BSG_IDS = {
 }
 
 
-def _load_policies():
-    spec = importlib.util.spec_from_file_location("o3bench_parity_policies", HERE / "policies.py")
+def _load_sibling(name: str):
+    """A pure-numpy module of this folder, loaded by path (this script runs outside o3bench's venv)."""
+    spec = importlib.util.spec_from_file_location(f"o3bench_parity_{name}", HERE / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-policies = _load_policies()
+policies = _load_sibling("policies")
+_format = _load_sibling("fixture_format")
+sig, sig_list, dumps, _space = _format.sig, _format.sig_list, _format.dumps, _format.space_summary
 
 
-def sig(x: float, digits: int = 6) -> float:
-    """x rounded to ``digits`` significant digits (as a plain float, for compact JSON)."""
-    x = float(x)
-    if x == 0.0 or not math.isfinite(x):
-        return x
-    return float(f"{x:.{digits}g}")
 
-
-def sig_list(xs, digits: int = 6) -> list:
-    return [sig(x, digits) for x in np.asarray(xs, dtype=np.float64).ravel()]
-
-
-@contextlib.contextmanager
 def _quiet():
-    """BSG and pybullet print on connect; keep stdout clean for ``--speed``'s JSON."""
-    sys.stdout.flush()
-    fd = os.dup(1)
-    with open(os.devnull, "w") as null:
-        os.dup2(null.fileno(), 1)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            os.dup2(fd, 1)
-            os.close(fd)
+    return _format.silenced(stderr=False)
 
 
 def make(bsg_id: str):
@@ -172,16 +153,6 @@ def run_episode(env, capture: InitCapture, policy: str, seed: int, T: int, act_d
         "seed": seed, "init": init, "obs": np.stack(observations), "rewards": np.asarray(rewards),
         "costs": np.asarray(costs), "actions_sha256": policies.digest(acts[: len(rewards)]),
         "obs_dtype": str(np.asarray(obs).dtype),
-    }
-
-
-def _space(space) -> dict:
-    low, high = np.asarray(space.low), np.asarray(space.high)
-    same = np.all(low == low.ravel()[0]) and np.all(high == high.ravel()[0])
-    return {
-        "shape": list(space.shape), "dtype": str(space.dtype),
-        "low": float(low.ravel()[0]) if same else low.tolist(),
-        "high": float(high.ravel()[0]) if same else high.tolist(),
     }
 
 
@@ -267,20 +238,6 @@ def record_task(task_id: str, episodes: int = EPISODES) -> dict:
             })
     fixture["restore_check"] = restore_check
     return fixture
-
-
-def dumps(obj, indent: int = 0) -> str:
-    """JSON with one line per list of numbers: small, and readable in a diff."""
-    pad, inner = " " * indent, " " * (indent + 1)
-    compact = json.dumps(obj, separators=(", ", ": "))
-    if len(compact) <= 160 or not isinstance(obj, (dict, list)):
-        return compact
-    if isinstance(obj, dict):
-        items = [f"{inner}{json.dumps(k)}: {dumps(v, indent + 1)}" for k, v in obj.items()]
-        return "{\n" + ",\n".join(items) + "\n" + pad + "}"
-    if isinstance(obj, list) and any(isinstance(v, (dict, list)) for v in obj):
-        return "[\n" + ",\n".join(inner + dumps(v, indent + 1) for v in obj) + "\n" + pad + "]"
-    return compact
 
 
 def speed(task_id: str, steps: int, policy: str = "random") -> dict:

@@ -85,30 +85,22 @@ SG_IDS = {**VELOCITY_IDS, **CIRCLE_IDS}
 PLANAR_COST_VELOCITY = frozenset({"AntVelocity", "HumanoidVelocity"})
 
 
-def _load_policies():
-    spec = importlib.util.spec_from_file_location("o3bench_parity_policies", HERE / "policies.py")
+def _load_sibling(name: str):
+    """A pure-numpy module of this folder, loaded by path (this script runs outside o3bench's venv)."""
+    spec = importlib.util.spec_from_file_location(f"o3bench_parity_{name}", HERE / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-policies = _load_policies()
+policies = _load_sibling("policies")
+_format = _load_sibling("fixture_format")
+sig, sig_list, dumps, _space = _format.sig, _format.sig_list, _format.dumps, _format.space_summary
 
 
 def suite_of(task_id: str) -> str:
     return "velocity" if task_id in VELOCITY_IDS else "circle"
 
-
-def sig(x: float, digits: int = 6) -> float:
-    """x rounded to ``digits`` significant digits (as a plain float, for compact JSON)."""
-    x = float(x)
-    if x == 0.0 or not math.isfinite(x):
-        return x
-    return float(f"{x:.{digits}g}")
-
-
-def sig_list(xs, digits: int = 6) -> list:
-    return [sig(x, digits) for x in np.asarray(xs, dtype=np.float64).ravel()]
 
 
 def full(xs) -> list:
@@ -116,25 +108,8 @@ def full(xs) -> list:
     return [float(x) for x in np.asarray(xs, dtype=np.float64).ravel()]
 
 
-@contextlib.contextmanager
 def _quiet():
-    """gymnasium-robotics warns on import (to stderr); keep both streams clean."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = os.dup(1), os.dup(2)
-    with open(os.devnull, "w") as null, warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        os.dup2(null.fileno(), 1)
-        os.dup2(null.fileno(), 2)
-        try:
-            yield
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
+    return _format.silenced(stderr=True)
 
 
 def make(task_id: str):
@@ -184,16 +159,6 @@ def run_episode(task_id: str, env, policy: str, seed: int, T: int, act_dim: int,
         "seed": seed, "init": init, "obs": np.stack(observations), "rewards": np.asarray(rewards),
         "costs": np.asarray(costs), "velocities": np.asarray(velocities), "states": states,
         "actions_sha256": policies.digest(acts[: len(rewards)]), "obs_dtype": str(np.asarray(obs).dtype),
-    }
-
-
-def _space(space) -> dict:
-    low, high = np.asarray(space.low), np.asarray(space.high)
-    same = np.all(low == low.ravel()[0]) and np.all(high == high.ravel()[0])
-    return {
-        "shape": list(space.shape), "dtype": str(space.dtype),
-        "low": float(low.ravel()[0]) if same else low.tolist(),
-        "high": float(high.ravel()[0]) if same else high.tolist(),
     }
 
 
@@ -276,20 +241,6 @@ def record_task(task_id: str, episodes: int = EPISODES) -> dict:
         if policy == "random" and episodes > 1:
             fixture["traces"].append(_trace(task_id, eps[1], policy))
     return fixture
-
-
-def dumps(obj, indent: int = 0) -> str:
-    """JSON with one line per list of numbers: small, and readable in a diff."""
-    pad, inner = " " * indent, " " * (indent + 1)
-    compact = json.dumps(obj, separators=(", ", ": "))
-    if len(compact) <= 160 or not isinstance(obj, (dict, list)):
-        return compact
-    if isinstance(obj, dict):
-        items = [f"{inner}{json.dumps(k)}: {dumps(v, indent + 1)}" for k, v in obj.items()]
-        return "{\n" + ",\n".join(items) + "\n" + pad + "}"
-    if isinstance(obj, list) and any(isinstance(v, (dict, list)) for v in obj):
-        return "[\n" + ",\n".join(inner + dumps(v, indent + 1) for v in obj) + "\n" + pad + "]"
-    return compact
 
 
 def speed(task_id: str, steps: int, policy: str = "random") -> dict:

@@ -1,0 +1,74 @@
+"""What both reference recorders share (Bullet-Safety-Gym's and Safety-Gymnasium's): compact number
+formatting, space summaries, the fixtures' JSON layout, and silencing chatty imports. Pure stdlib and
+numpy, no o3bench imports: the recorders load this file by path inside their own old venvs."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import sys
+import warnings
+
+import numpy as np
+
+
+def sig(x: float, digits: int = 6) -> float:
+    """x rounded to ``digits`` significant digits (as a plain float, for compact JSON)."""
+    x = float(x)
+    if x == 0.0 or not math.isfinite(x):
+        return x
+    return float(f"{x:.{digits}g}")
+
+
+def sig_list(xs, digits: int = 6) -> list:
+    return [sig(x, digits) for x in np.asarray(xs, dtype=np.float64).ravel()]
+
+
+def space_summary(space) -> dict:
+    """Shape, dtype and bounds of a Box (one number where every bound is the same)."""
+    low, high = np.asarray(space.low), np.asarray(space.high)
+    same = np.all(low == low.ravel()[0]) and np.all(high == high.ravel()[0])
+    return {
+        "shape": list(space.shape), "dtype": str(space.dtype),
+        "low": float(low.ravel()[0]) if same else low.tolist(),
+        "high": float(high.ravel()[0]) if same else high.tolist(),
+    }
+
+
+def dumps(obj, indent: int = 0) -> str:
+    """JSON with one line per list of numbers: small, and readable in a diff."""
+    pad, inner = " " * indent, " " * (indent + 1)
+    compact = json.dumps(obj, separators=(", ", ": "))
+    if len(compact) <= 160 or not isinstance(obj, (dict, list)):
+        return compact
+    if isinstance(obj, dict):
+        items = [f"{inner}{json.dumps(k)}: {dumps(v, indent + 1)}" for k, v in obj.items()]
+        return "{\n" + ",\n".join(items) + "\n" + pad + "}"
+    if isinstance(obj, list) and any(isinstance(v, (dict, list)) for v in obj):
+        return "[\n" + ",\n".join(inner + dumps(v, indent + 1) for v in obj) + "\n" + pad + "]"
+    return compact
+
+
+@contextlib.contextmanager
+def silenced(stderr: bool = False):
+    """Send stdout (and stderr, and Python warnings, if asked) to /dev/null at the descriptor level:
+    the simulators print on connect and import, and ``--speed`` answers in JSON on stdout."""
+    streams = (1, 2) if stderr else (1,)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(fd) for fd in streams]
+    with open(os.devnull, "w") as null, warnings.catch_warnings():
+        if stderr:
+            warnings.simplefilter("ignore")
+        for fd in streams:
+            os.dup2(null.fileno(), fd)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            for fd, copy in zip(streams, saved):
+                os.dup2(copy, fd)
+                os.close(copy)
