@@ -77,6 +77,9 @@ class O3SRLConfig(BaseConfig):
     shaping_constant: bool = doc("add +lambda * threshold to the relabelled reward (else only to the feedback)", True)
     critic_mode: str = doc("single (one critic on the shaped reward) or separate (Q_r and Q_c, actor on "
                            "Q_r - lambda Q_c)", "single")
+    cost_twin: str = doc("how a cost critic's twin heads combine (critic_mode = separate, or the feedback's cost "
+                         "critic): min (TD3's clipped double Q, as for rewards) or max (pessimistic for costs: the "
+                         "larger twin in the target, the actor's cost term and the feedback; native oracles)", "min")
     output_policy: str = doc("deployed policy: last_iterate, or uniform_mixture (one stored round policy drawn "
                              "per episode)", "last_iterate")
     mixture_snapshots: int = doc("policies stored evenly over training for uniform_mixture", 10)
@@ -105,6 +108,7 @@ class O3SRLConfig(BaseConfig):
                                      ("threshold_mapping", self.threshold_mapping, THRESHOLDS),
                                      ("output_policy", self.output_policy, OUTPUTS),
                                      ("critic_mode", self.critic_mode, ("single", "separate")),
+                                     ("cost_twin", self.cost_twin, ("min", "max")),
                                      ("iql_actor", self.iql_actor, ("deterministic", "gaussian")),
                                      ("grid", self.grid, ("uniform", "adaptive")), ("oracle", self.oracle, tuple(ORACLES))):
             if value not in allowed:
@@ -113,6 +117,8 @@ class O3SRLConfig(BaseConfig):
             raise ValueError("o3srl: num_arms must be >= 1 and lambda_max >= 0")
         if not 0 <= self.fixed_arm < self.num_arms:
             raise ValueError(f"o3srl: fixed_arm must be in [0, {self.num_arms - 1}]")
+        if self.cost_twin == "max" and self.oracle.startswith("torchrl"):
+            raise ValueError(f"o3srl: cost_twin = 'max' needs a native oracle (td3bc or iql), not {self.oracle}")
         if self.max_start_states < 1:
             raise ValueError("o3srl: max_start_states must be >= 1")
         if self.steps_per_round < 1:
@@ -177,7 +183,8 @@ class O3SRL(Algorithm):
         oracle_cls = ORACLES[cfg.oracle]
         self.oracle = oracle_cls(
             self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator, mean, std, hidden=cfg.hidden,
-            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, **{k: getattr(cfg, k) for k in oracle_cls.options})
+            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, **{k: getattr(cfg, k) for k in oracle_cls.options},
+            **({"pessimistic": ("cost",)} if cfg.cost_twin == "max" else {}))
         starts = data.start_indices()
         if len(starts) > cfg.max_start_states:
             starts = starts[np.linspace(0, len(starts) - 1, cfg.max_start_states).round().astype(int)]

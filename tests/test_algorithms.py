@@ -119,6 +119,8 @@ SWITCHES = [
     {"lambda_learner": "ogd"},
     {"lambda_learner": "fixed", "fixed_arm": 2},
     {"critic_mode": "separate"},
+    {"critic_mode": "separate", "cost_twin": "max"},
+    {"arm_feedback": "cost_violation", "cost_twin": "max", "oracle": "iql"},
     {"feedback_normalization": "fixed_bounds"},
     {"feedback_normalization": "none"},
     {"threshold_mapping": "raw", "shaping_constant": False},
@@ -169,6 +171,26 @@ def test_arm_grid_and_theory_eta():
 def test_per_step_threshold_matches_protocol_table(mapping, expected):
     assert per_step_threshold(5.0, 0.99, 100, mapping) == pytest.approx(expected, abs=5e-5)
     assert per_step_threshold(5.0, 0.99, 1000, "osrl") == pytest.approx(0.0050, abs=5e-5)
+
+
+def test_cost_twin_max_is_pessimistic_for_the_cost_critic_only():
+    """cost_twin = max: the cost critic's twins combine with max (target and feedback), the reward
+    critic's still with min; the feedback's cost estimate is then the larger twin's."""
+    algo = _o3srl({"critic_mode": "separate", "cost_twin": "max"}, cost_limit=5.0, steps=40)
+    oracle = algo.oracle
+    assert oracle.pessimistic == {"cost"}
+    states = _data().obs[:64]
+    with torch.no_grad():
+        obs = oracle.normalise(states)
+        pi = oracle.actor(obs)
+        c1, c2 = oracle.critics["cost"](obs, pi)
+        r1, r2 = oracle.critics["reward"](obs, pi)
+    assert oracle.value(states, "cost") == pytest.approx(float(torch.maximum(c1, c2).mean()), rel=1e-6)
+    assert oracle.value(states, "reward") == pytest.approx(float(torch.minimum(r1, r2).mean()), rel=1e-6)
+    default = _o3srl({"critic_mode": "separate"}, cost_limit=5.0, steps=40)
+    assert default.oracle.pessimistic == frozenset()
+    with pytest.raises(ValueError, match="cost_twin = 'max' needs a native oracle"):
+        make_config(algorithms.get("o3srl").Config, {"cost_twin": "max", "oracle": "torchrl_td3bc"})
 
 
 def test_lagrangian_feedback_on_a_hand_made_batch():

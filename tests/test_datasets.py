@@ -653,3 +653,27 @@ def test_a_build_from_an_older_zoo_is_recognised_as_stale(tiny_datasets, tmp_pat
     manifest["checkpoints"].append({**manifest["checkpoints"][-1], "file": "s9_ckpt_00000001.npz", "seed": 9})
     (zoo_copy / "BallRun" / "manifest.json").write_text(json.dumps(manifest))
     assert not built_from_current_zoo(path, "BallRun", zoo_copy)
+
+
+def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):
+    """The README's coverage tables: the zoo's checkpoint ranges against DSRL's, and a built file's
+    counts, ranges, fraction under each limit and build seconds from the timings file."""
+    from tasks.datasets import coverage
+
+    assert coverage.reward_span(0.0, 50.0, 0.0, 100.0) == pytest.approx(0.5)
+    assert coverage.reward_span(-10.0, 200.0, 0.0, 100.0) == pytest.approx(1.0)
+    assert coverage.reward_span(150.0, 200.0, 0.0, 100.0) == 0.0
+    assert coverage.reward_span(0.0, 1.0, None, None) is None
+    row = coverage.zoo_row("BallCircle")
+    assert row["checkpoints"] == len(tasks.zoo.load_manifest("BallCircle")["checkpoints"])
+    assert row["cost_range"][0] <= row["cost_range"][1] and row["steps"] <= row["planned_steps"]
+    assert "| BallCircle |" in coverage.zoo_table([row])
+    timings = tmp_path / "times.tsv"
+    timings.write_text("BallCircle\t12\n")
+    drow = coverage.dataset_row("BallCircle", tiny_datasets["BallCircle"], coverage.read_timings(timings)["BallCircle"])
+    ds = load_dataset(tiny_datasets["BallCircle"])
+    rets, costs = ds.episode_returns_costs()
+    assert drow["transitions"] == len(ds) and drow["trajectories"] == len(rets)
+    assert drow["under_limits"][10.0] == pytest.approx(float(np.mean(costs <= 10.0)))
+    table = coverage.dataset_table([drow])
+    assert f"{len(ds):,}" in table and "| 12 |" in table and "(886)" in table

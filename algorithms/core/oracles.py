@@ -29,9 +29,12 @@ class Oracle:
 
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
-                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005) -> None:
+                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, pessimistic: tuple[str, ...] = ()) -> None:
         self.obs_dim, self.act_dim, self.hidden, self.lr = obs_dim, act_dim, hidden, lr
         self.critic_names = list(critics)
+        # Critics of a quantity to keep low (costs): their twins combine with max, not min, so the
+        # clipped double Q stays pessimistic for them too (O3SRL's cost_twin = "max").
+        self.pessimistic = frozenset(pessimistic)
         self.generator = generator
         self.gamma, self.tau = gamma, tau
         self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
@@ -53,6 +56,10 @@ class Oracle:
 
     def _build(self) -> None:
         """Networks beyond the actor and the twin critics."""
+
+    def twin(self, critic: str, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+        """Clipped double Q for ``critic``: the smaller twin, or the larger for a pessimistic (cost) critic."""
+        return torch.maximum(q1, q2) if critic in self.pessimistic else torch.minimum(q1, q2)
 
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.obs_mean) / self.obs_std
@@ -91,7 +98,7 @@ class TD3BCOracle(Oracle):
             noise = torch.randn(batch.actions.shape, generator=self.generator) * self.policy_noise
             next_act = (self.actor_target(next_obs) + noise.clamp(-self.noise_clip, self.noise_clip)).clamp(-1.0, 1.0)
             not_done = 1.0 - batch.terminals
-            targets = {n: signals[n] + self.gamma * not_done * self.critic_targets[n].min(next_obs, next_act)
+            targets = {n: signals[n] + self.gamma * not_done * self.twin(n, *self.critic_targets[n](next_obs, next_act))
                        for n in self.critic_names}
         critic_loss = torch.zeros(())
         for n in self.critic_names:
@@ -104,7 +111,9 @@ class TD3BCOracle(Oracle):
         self.updates += 1
         if self.updates % self.policy_freq == 0:
             pi = self.actor(obs)
-            q = sum(w * self.critics[n].q1(torch.cat([obs, pi], -1)).squeeze(-1)
+            # TD3's actor follows Q1; a pessimistic critic's term follows the larger twin instead.
+            q = sum(w * (self.twin(n, *self.critics[n](obs, pi)) if n in self.pessimistic
+                         else self.critics[n].q1(torch.cat([obs, pi], -1)).squeeze(-1))
                     for n, w in actor_weights.items() if w != 0.0)
             if isinstance(q, int):  # all weights zero: pure behaviour cloning
                 q = torch.zeros(len(obs))
@@ -120,9 +129,9 @@ class TD3BCOracle(Oracle):
 
     @torch.no_grad()
     def value(self, states: torch.Tensor, critic: str) -> float:
-        """Mean over ``states`` (raw, unnormalised) of min(Q1, Q2)(s, pi(s)) for one critic."""
+        """Mean over ``states`` (raw, unnormalised) of the clipped double Q(s, pi(s)) of one critic."""
         obs = self.normalise(states)
-        return float(self.critics[critic].min(obs, self.actor(obs)).mean())
+        return float(self.twin(critic, *self.critics[critic](obs, self.actor(obs))).mean())
 
     def modules(self) -> dict:
         return {**super().modules(), "actor_target": self.actor_target}
@@ -200,7 +209,7 @@ class IQLOracle(Oracle):
         advantage = torch.zeros(len(obs))
         for n in self.critic_names:
             with torch.no_grad():
-                q_target = self.critic_targets[n].min(obs, batch.actions)
+                q_target = self.twin(n, *self.critic_targets[n](obs, batch.actions))
                 next_v = self.values[n](next_obs).squeeze(-1)
             v = self.values[n](obs).squeeze(-1)
             diff = q_target - v
