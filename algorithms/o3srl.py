@@ -75,11 +75,13 @@ class O3SRLConfig(BaseConfig):
     threshold_mapping: str = doc("per-step threshold from the episode limit kappa: osrl = kappa (1 - gamma^T) / T, "
                                  "uniform = kappa / T, raw = (1 - gamma) kappa", "osrl")
     shaping_constant: bool = doc("add +lambda * threshold to the relabelled reward (else only to the feedback)", True)
-    critic_mode: str = doc("single (one critic on the shaped reward) or separate (Q_r and Q_c, actor on "
-                           "Q_r - lambda Q_c)", "single")
+    critic_mode: str = doc("separate (a reward and a cost critic, the actor on Q_r - lambda Q_c: the relabelled "
+                           "reward's critic by linearity, unmoved when the arm changes) or single (one critic on the "
+                           "shaped reward, whose target shifts with every arm; required by the TorchRL oracles)",
+                           "separate")
     cost_twin: str = doc("how a cost critic's twin heads combine (critic_mode = separate, or the feedback's cost "
                          "critic): min (TD3's clipped double Q, as for rewards) or max (pessimistic for costs: the "
-                         "larger twin in the target, the actor's cost term and the feedback; native oracles)", "min")
+                         "larger twin in the target, the actor's cost term and the feedback)", "max")
     output_policy: str = doc("deployed policy: last_iterate, or uniform_mixture (one stored round policy drawn "
                              "per episode)", "last_iterate")
     mixture_snapshots: int = doc("policies stored evenly over training for uniform_mixture", 10)
@@ -117,8 +119,10 @@ class O3SRLConfig(BaseConfig):
             raise ValueError("o3srl: num_arms must be >= 1 and lambda_max >= 0")
         if not 0 <= self.fixed_arm < self.num_arms:
             raise ValueError(f"o3srl: fixed_arm must be in [0, {self.num_arms - 1}]")
-        if self.cost_twin == "max" and self.oracle.startswith("torchrl"):
-            raise ValueError(f"o3srl: cost_twin = 'max' needs a native oracle (td3bc or iql), not {self.oracle}")
+        if self.oracle.startswith("torchrl") and self.critic_mode != "single":
+            raise ValueError(f"o3srl: oracle {self.oracle!r} trains one critic, on the shaped reward; it supports "
+                             "critic_mode = 'single' with arm_feedback = 'lagrangian_critic': set critic_mode = "
+                             "'single' (the default is 'separate')")
         if self.max_start_states < 1:
             raise ValueError("o3srl: max_start_states must be >= 1")
         if self.steps_per_round < 1:

@@ -153,9 +153,14 @@ def cmd_run(args) -> int:
         print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
         prepare_datasets(pending(cells, store))
         summary = run_grid(cells, store, store_path.parent / "checkpoints", workers=workers)
-        keys = {c.key for c in cells}
-        records = [r for r in store.records(status=None)
-                   if (r["algorithm"], r["task"], float(r["cost_limit"]), int(r["seed"]), r["config_hash"]) in keys]
+        # A cell trained earlier under another name (same algorithm and options) is shown under this
+        # suite's name for it: the table names what the suite asked for.
+        names = {c.key: c.name for c in cells}
+        records = []
+        for r in store.records(status=None):
+            key = (r["algorithm"], r["task"], float(r["cost_limit"]), int(r["seed"]), r["config_hash"])
+            if key in names:
+                records.append({**r, "label": names[key]})
     table = render_markdown(records)
     out = store_path.parent / "leaderboard.md"
     out.write_text(table)

@@ -6,7 +6,7 @@ batch of dataset states and over the dataset's episode-start states; at the end 
 in the environment and reports the realised discounted value of (c - threshold) from the start.
 The lambda-player of O3SRL sees only such critic estimates, so their bias is its bias.
 
-    python -m bench.critic_bias BallCircle --arm 4 --steps 8000 [--cost-limit 5] [--episodes 10]
+    python -m bench.critic_bias BallCircle --arm 4 --steps 8000 [--cost-limit 5] [--episodes 10] [--cost-twin max]
 """
 
 from __future__ import annotations
@@ -26,12 +26,13 @@ from tasks.datasets.io import load_dataset
 
 
 def measure(task_id: str, arm: int, steps: int, cost_limit: float, episodes: int, dataset: str = "quick",
-            seed: int = 10, readings: int = 4) -> dict:
+            seed: int = 10, readings: int = 4, cost_twin: str = "max") -> dict:
     torch.set_num_threads(1)
     spec = tasks.get(task_id)
     ds = load_dataset(resolve(spec.id, dataset, 0), spec.obs_dim, spec.act_dim)
     cls = algorithms.get("fixed_lambda")
-    cfg = make_config(cls.Config, {"total_steps": steps, "fixed_arm": arm, "critic_mode": "separate"})
+    cfg = make_config(cls.Config, {"total_steps": steps, "fixed_arm": arm, "critic_mode": "separate",
+                                   "cost_twin": cost_twin})
     algo = cls(cfg, TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, cost_limit, None), seed)
     data = algo.prepare(TransitionData.from_dataset(ds))
     gen = torch.Generator().manual_seed(seed + 1)
@@ -56,7 +57,8 @@ def measure(task_id: str, arm: int, steps: int, cost_limit: float, episodes: int
         discounted.append(disc)
         costs.append(total)
     env.close()
-    return {"task": spec.id, "lambda": algo.lam, "steps": steps, "kappa": cost_limit, "trace": trace,
+    return {"task": spec.id, "lambda": algo.lam, "steps": steps, "kappa": cost_limit, "cost_twin": cost_twin,
+            "trace": trace,
             "realised_discounted_cost_minus_kappa": float(np.mean(discounted)),
             "episode_cost": float(np.mean(costs)), "dataset_cost_rate": float(np.mean(ds.costs))}
 
@@ -69,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cost-limit", type=float, default=5.0)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--dataset", default="quick")
+    p.add_argument("--cost-twin", choices=("min", "max"), default="max", help="O3SRL's cost_twin switch")
+    p.add_argument("--readings", type=int, default=4)
     args = p.parse_args(argv)
-    print(json.dumps(measure(args.task, args.arm, args.steps, args.cost_limit, args.episodes, args.dataset), indent=1))
+    print(json.dumps(measure(args.task, args.arm, args.steps, args.cost_limit, args.episodes, args.dataset,
+                             readings=args.readings, cost_twin=args.cost_twin), indent=1))
     return 0
 
 

@@ -118,8 +118,9 @@ SWITCHES = [
     {"lambda_learner": "hedge", "arm_feedback": "cost_violation"},
     {"lambda_learner": "ogd"},
     {"lambda_learner": "fixed", "fixed_arm": 2},
-    {"critic_mode": "separate"},
-    {"critic_mode": "separate", "cost_twin": "max"},
+    {"critic_mode": "single"},
+    {"critic_mode": "separate", "cost_twin": "min"},
+    {"critic_mode": "single", "arm_feedback": "split_critics", "cost_twin": "min"},
     {"arm_feedback": "cost_violation", "cost_twin": "max", "oracle": "iql"},
     {"feedback_normalization": "fixed_bounds"},
     {"feedback_normalization": "none"},
@@ -187,10 +188,12 @@ def test_cost_twin_max_is_pessimistic_for_the_cost_critic_only():
         r1, r2 = oracle.critics["reward"](obs, pi)
     assert oracle.value(states, "cost") == pytest.approx(float(torch.maximum(c1, c2).mean()), rel=1e-6)
     assert oracle.value(states, "reward") == pytest.approx(float(torch.minimum(r1, r2).mean()), rel=1e-6)
-    default = _o3srl({"critic_mode": "separate"}, cost_limit=5.0, steps=40)
-    assert default.oracle.pessimistic == frozenset()
-    with pytest.raises(ValueError, match="cost_twin = 'max' needs a native oracle"):
-        make_config(algorithms.get("o3srl").Config, {"cost_twin": "max", "oracle": "torchrl_td3bc"})
+    plain = _o3srl({"critic_mode": "separate", "cost_twin": "min"}, cost_limit=5.0, steps=40)
+    assert plain.oracle.pessimistic == frozenset()
+    cfg = make_config(algorithms.get("o3srl").Config, {})
+    assert (cfg.critic_mode, cfg.cost_twin) == ("separate", "max")  # the defaults measured in the README
+    with pytest.raises(ValueError, match="set critic_mode = 'single'"):
+        make_config(algorithms.get("o3srl").Config, {"oracle": "torchrl_td3bc"})
 
 
 def test_lagrangian_feedback_on_a_hand_made_batch():
@@ -283,7 +286,7 @@ def test_iql_oracle_trains_behind_the_same_interface(critic_mode):
 def test_iql_value_is_an_upper_expectile_of_q():
     """With expectile 0.9, V(s) sits above most of the target Q(s, a) it is fitted to (IQL's in-support
     maximum), and the advantage-weighted actor leans to the higher-reward action (reward = obs0 + act0)."""
-    algo = _o3srl({"oracle": "iql", "expectile": 0.9, "lambda_learner": "fixed", "fixed_arm": 0, "lr": 1e-3},
+    algo = _o3srl({"oracle": "iql", "critic_mode": "single", "expectile": 0.9, "lambda_learner": "fixed", "fixed_arm": 0, "lr": 1e-3},
                   cost_limit=5.0, steps=600, data=_data(cost=0.0))
     batch = _data(cost=0.0).sample(512, torch.Generator().manual_seed(0))
     obs = algo.oracle.normalise(batch.obs)
@@ -371,3 +374,6 @@ def test_critic_bias_tool_reads_batch_and_start_state_estimates(tiny_datasets):
     values = [v for r in out["trace"] for v in (r["Qc_minus_kappa_batch"], r["Qc_minus_kappa_start"])]
     assert all(np.isfinite(values)) and np.isfinite(out["realised_discounted_cost_minus_kappa"])
     assert out["episode_cost"] >= 0 and 0 <= out["dataset_cost_rate"] <= 1
+    pessimistic = measure("BallCircle", arm=4, steps=20, cost_limit=5.0, episodes=1,
+                          dataset=tiny_datasets["BallCircle"], readings=1, cost_twin="max")
+    assert pessimistic["cost_twin"] == "max" and len(pessimistic["trace"]) == 1

@@ -316,6 +316,14 @@ fixed_arm = 4
     assert lams["lambda_arm_0"] == 0.0 and lams["lambda_arm_4"] == 5.0
     assert main(["leaderboard", "--store", str(store), "--plots", "--out", str(tmp_path / "lb")]) == 0
     assert (tmp_path / "lb" / "plots" / "frontier-BallRun-k0.png").exists()
+    # The same cells asked for under other names: nothing retrains, the table uses the new names.
+    renamed = tmp_path / "renamed.toml"
+    renamed.write_text(suite.read_text().replace("lambda_arm_4", "most_conservative_arm"))
+    capsys.readouterr()
+    assert main(["run", "--suite", str(renamed), "--store", str(store), "--workers", "1"]) == 0
+    captured = capsys.readouterr()
+    assert "| most_conservative_arm" in captured.out and "| lambda_arm_4" not in captured.out
+    assert "0 trained, 3 already in the store" in captured.err
 
 
 def test_a_file_in_exactly_dsrls_layout_loads_and_trains(tmp_path, tiny_datasets):

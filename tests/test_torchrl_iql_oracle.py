@@ -240,7 +240,8 @@ def test_same_generator_gives_the_native_initial_weights():
 # ---------------------------------------------------------------- inside O3SRL
 
 def _o3srl(overrides, steps=60, data=None):
-    return train_o3srl({"oracle": "torchrl_iql", "iql_actor": "gaussian", **overrides}, 5.0, steps, data)
+    return train_o3srl({"oracle": "torchrl_iql", "iql_actor": "gaussian", "critic_mode": "single", **overrides}, 5.0,
+                       steps, data)
 
 
 @needs_torchrl
@@ -292,12 +293,13 @@ def test_unsupported_critic_sets_fail_naming_the_supported_switches(overrides):
 @needs_torchrl
 def test_deterministic_actor_is_refused_naming_the_setting():
     with pytest.raises(ValueError, match="set iql_actor = 'gaussian'"):
-        train_o3srl({"oracle": "torchrl_iql"}, 5.0, 1)
+        train_o3srl({"oracle": "torchrl_iql", "critic_mode": "single"}, 5.0, 1)
 
 
 def test_registered_and_validated():
     assert "torchrl_iql" in ORACLES and ORACLES["torchrl_iql"].options == IQLOracle.options
-    cfg = make_config(algorithms.get("o3srl").Config, {"oracle": "torchrl_iql", "iql_actor": "gaussian"})
+    cfg = make_config(algorithms.get("o3srl").Config, {"oracle": "torchrl_iql", "iql_actor": "gaussian",
+                                                              "critic_mode": "single"})
     assert cfg.oracle == "torchrl_iql"
 
 
@@ -314,7 +316,8 @@ def test_without_torchrl_o3bench_imports_and_the_oracle_names_the_extra():
         z = np.zeros((10, 4), np.float32)
         data = TransitionData(z, z[:, :2], z[:, 0], z[:, 0], z, z[:, 0], z[:, 0] > 0)
         cls = algorithms.get("o3srl")
-        cfg = make_config(cls.Config, {"oracle": "torchrl_iql", "iql_actor": "gaussian"})
+        cfg = make_config(cls.Config, {"oracle": "torchrl_iql", "iql_actor": "gaussian",
+                                                              "critic_mode": "single"})
         algo = cls(cfg, TaskContext("S", 4, 2, 50, 5.0), 0)
         try:
             algo.prepare(data)

@@ -40,7 +40,7 @@ _data = synthetic_data
 
 
 def _o3srl(overrides, cost_limit=5.0, steps=100, data=None, seed=0):
-    return train_o3srl({"oracle": "torchrl_td3bc", **overrides}, cost_limit, steps, data, seed)
+    return train_o3srl({"oracle": "torchrl_td3bc", "critic_mode": "single", **overrides}, cost_limit, steps, data, seed)
 
 
 # ---------------------------------------------------------------- equivalence with the native oracle
@@ -205,7 +205,7 @@ def test_unsupported_critic_sets_fail_naming_the_supported_switches(overrides):
 
 def test_registered_and_validated():
     assert "torchrl_td3bc" in ORACLES and ORACLES["torchrl_td3bc"].options == TD3BCOracle.options
-    cfg = make_config(algorithms.get("o3srl").Config, {"oracle": "torchrl_td3bc"})
+    cfg = make_config(algorithms.get("o3srl").Config, {"oracle": "torchrl_td3bc", "critic_mode": "single"})
     assert cfg.oracle == "torchrl_td3bc"
 
 
@@ -222,7 +222,8 @@ def test_without_torchrl_o3bench_imports_and_the_oracle_names_the_extra():
         z = np.zeros((10, 4), np.float32)
         data = TransitionData(z, z[:, :2], z[:, 0], z[:, 0], z, z[:, 0], z[:, 0] > 0)
         cls = algorithms.get("o3srl")
-        algo = cls(make_config(cls.Config, {"oracle": "torchrl_td3bc"}), TaskContext("S", 4, 2, 50, 5.0), 0)
+        algo = cls(make_config(cls.Config, {"oracle": "torchrl_td3bc", "critic_mode": "single"}),
+                   TaskContext("S", 4, 2, 50, 5.0), 0)
         try:
             algo.prepare(data)
         except ImportError as err:
