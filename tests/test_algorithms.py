@@ -377,3 +377,11 @@ def test_critic_bias_tool_reads_batch_and_start_state_estimates(tiny_datasets):
     pessimistic = measure("BallCircle", arm=4, steps=20, cost_limit=5.0, episodes=1,
                           dataset=tiny_datasets["BallCircle"], readings=1, cost_twin="max")
     assert pessimistic["cost_twin"] == "max" and len(pessimistic["trace"]) == 1
+
+
+def test_critic_mode_benchmark_runs_both_modes_side_by_side():
+    from bench.perf_critic_modes import measure
+
+    rates = measure(blocks=1, block_steps=2)
+    assert rates["single"] > 0 and rates["separate"] > 0
+    assert rates["ratio_separate_to_single"] == pytest.approx(rates["separate"] / rates["single"])
