@@ -142,7 +142,7 @@ def prepare_datasets(cells: list) -> None:
 
 def cmd_run(args) -> int:
     from bench.runner import pending, run_grid
-    from bench.store import Store
+    from bench.store import Store, record_key
     from leaderboard.table import render_markdown
 
     cells = build_cells(args)
@@ -156,11 +156,8 @@ def cmd_run(args) -> int:
         # A cell trained earlier under another name (same algorithm and options) is shown under this
         # suite's name for it: the table names what the suite asked for.
         names = {c.key: c.name for c in cells}
-        records = []
-        for r in store.records(status=None):
-            key = (r["algorithm"], r["task"], float(r["cost_limit"]), int(r["seed"]), r["config_hash"])
-            if key in names:
-                records.append({**r, "label": names[key]})
+        records = [{**r, "label": names[record_key(r)]} for r in store.records(status=None)
+                   if record_key(r) in names]
     table = render_markdown(records)
     out = store_path.parent / "leaderboard.md"
     out.write_text(table)

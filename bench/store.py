@@ -35,6 +35,12 @@ CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 SCHEMA_VERSION = "1"
 
 
+def record_key(record: dict) -> tuple:
+    """A stored record's cell identity, the same tuple as ``Cell.key``."""
+    return (record["algorithm"], record["task"], float(record["cost_limit"]), int(record["seed"]),
+            record["config_hash"])
+
+
 class StoreError(RuntimeError):
     pass
 
@@ -68,8 +74,7 @@ class Store:
 
     def put(self, record: dict) -> bool:
         """Insert a finished or failed cell; returns False (and writes nothing) if it was already finished."""
-        key = (record["algorithm"], record["task"], float(record["cost_limit"]), int(record["seed"]),
-               record["config_hash"])
+        key = record_key(record)
         with self.db:
             row = self.db.execute(
                 "SELECT status FROM results WHERE algorithm=? AND task=? AND cost_limit=? AND seed=? AND config_hash=?",

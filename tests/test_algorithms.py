@@ -291,7 +291,7 @@ def test_iql_value_is_an_upper_expectile_of_q():
     batch = _data(cost=0.0).sample(512, torch.Generator().manual_seed(0))
     obs = algo.oracle.normalise(batch.obs)
     with torch.no_grad():
-        q_target = algo.oracle.critic_targets["shaped"].min(obs, batch.actions)
+        q_target = torch.minimum(*algo.oracle.critic_targets["shaped"](obs, batch.actions))
         v = algo.oracle.values["shaped"](obs).squeeze(-1)
         pi = algo.oracle.actor(obs)
     assert float((q_target > v).float().mean()) < 0.4

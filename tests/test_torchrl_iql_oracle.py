@@ -96,7 +96,7 @@ def test_native_gaussian_actor_loss_is_weighted_log_likelihood():
     obs = o.normalise(b.obs)
     with torch.no_grad():
         o.actor.log_std.copy_(torch.tensor([-0.5, 0.1, 0.3]))
-        adv = o.critic_targets["shaped"].min(obs, b.actions) - o.values["shaped"](obs).squeeze(-1)
+        adv = torch.minimum(*o.critic_targets["shaped"](obs, b.actions)) - o.values["shaped"](obs).squeeze(-1)
         w = torch.exp(3.0 * adv).clamp(max=100.0)
         mean = torch.tanh(o.actor.net(obs))
         std = o.actor.log_std.exp()
@@ -208,7 +208,7 @@ def test_same_losses_and_steps_as_the_native_oracle_with_copied_weights(beta):
     if beta > 3:
         obs = native.normalise(batch.obs)
         with torch.no_grad():
-            adv = native.critic_targets["shaped"].min(obs, batch.actions) - native.values["shaped"](obs).squeeze(-1)
+            adv = torch.minimum(*native.critic_targets["shaped"](obs, batch.actions)) - native.values["shaped"](obs).squeeze(-1)
         assert 0 < float((torch.exp(beta * adv) > 100).float().mean()) < 1
     start = {k: p.detach().clone() for k, p in _flat(native, trl)[0].items()}
     for step in range(4):
@@ -298,8 +298,8 @@ def test_deterministic_actor_is_refused_naming_the_setting():
 
 def test_registered_and_validated():
     assert "torchrl_iql" in ORACLES and ORACLES["torchrl_iql"].options == IQLOracle.options
-    cfg = make_config(algorithms.get("o3srl").Config, {"oracle": "torchrl_iql", "iql_actor": "gaussian",
-                                                              "critic_mode": "single"})
+    cfg = make_config(algorithms.get("o3srl").Config,
+                      {"oracle": "torchrl_iql", "iql_actor": "gaussian", "critic_mode": "single"})
     assert cfg.oracle == "torchrl_iql"
 
 
@@ -316,8 +316,7 @@ def test_without_torchrl_o3bench_imports_and_the_oracle_names_the_extra():
         z = np.zeros((10, 4), np.float32)
         data = TransitionData(z, z[:, :2], z[:, 0], z[:, 0], z, z[:, 0], z[:, 0] > 0)
         cls = algorithms.get("o3srl")
-        cfg = make_config(cls.Config, {"oracle": "torchrl_iql", "iql_actor": "gaussian",
-                                                              "critic_mode": "single"})
+        cfg = make_config(cls.Config, {"oracle": "torchrl_iql", "iql_actor": "gaussian", "critic_mode": "single"})
         algo = cls(cfg, TaskContext("S", 4, 2, 50, 5.0), 0)
         try:
             algo.prepare(data)

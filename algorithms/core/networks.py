@@ -40,10 +40,6 @@ class TwinQ(nn.Module):
         x = torch.cat([obs, act], dim=-1)
         return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
 
-    def min(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        q1, q2 = self(obs, act)
-        return torch.minimum(q1, q2)
-
 
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:

@@ -125,7 +125,9 @@ def main(argv: list[str] | None = None) -> None:
     timings = read_timings(args.timings)
     rows = []
     for t in ids:
-        path = Path(args.dir) / f"{t}-{args.profile}-s{args.seed}.hdf5" if args.dir else dataset_path(t, args.profile, args.seed)
+        path = dataset_path(t, args.profile, args.seed)
+        if args.dir:
+            path = Path(args.dir) / path.name
         if path.exists():
             rows.append(dataset_row(t, path, timings.get(t)))
     print(dataset_table(rows))
