@@ -338,7 +338,9 @@ def cmd_zoo(args) -> int:
 
     spec = tasks.get(args.task)
     out = Path(args.out) if args.out else zoo.ZOO_DIR
-    manifest = zoo.train_zoo(spec.id, out, seed=args.seed)
+    if args.steps is not None and args.steps <= 0:
+        raise SystemExit(f"o3bench zoo train: --steps must be positive, got {args.steps}")
+    manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps)
     print(f"zoo {spec.id}: {len(manifest['checkpoints'])} checkpoints in {out / spec.id}")
     return 0
 
@@ -429,6 +431,7 @@ def parser() -> argparse.ArgumentParser:
     zt = zsub.add_parser("train", help="train (or resume) a task's zoo")
     zt.add_argument("task")
     zt.add_argument("--seed", type=int, default=0)
+    zt.add_argument("--steps", type=int, help="PPO steps of this member (default: the task's schedule)")
     zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     z.set_defaults(func=cmd_zoo)
     return p

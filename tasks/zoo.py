@@ -40,6 +40,15 @@ class ZooSchedule:
     # once per 2048-step rollout over a 5x-50x shorter schedule, so its integral gain is 10x larger
     # (with FSRL's gains BallRun's multiplier never catches up with its 16-per-step reward).
     pid: tuple[float, float, float] = (0.1, 0.05, 0.1)
+    # PPO recipe: DSRL's discount and network sizes (reference/tasks.md), SB3's epochs and batch,
+    # and observation normalization as rl-baselines3-zoo uses for every MuJoCo and Bullet task.
+    # Members whose manifest schedule lacks these keys were trained with LEGACY_RECIPE.
+    gamma: float = 0.99
+    normalize_obs: bool = True  # SB3 VecNormalize running mean/std, stored in each checkpoint
+    normalize_reward: bool = True  # scales PPO's returns only; nothing of it reaches the actor
+    n_epochs: int = 10
+    batch_size: int = 64
+    hidden: tuple[int, ...] = (128, 128)
 
     def cost_limit(self, step: int) -> float:
         frac = step / self.total_steps
@@ -47,13 +56,29 @@ class ZooSchedule:
         return self.cost_start + x * (self.cost_end - self.cost_start) / (self.ramp_end - self.ramp_start)
 
 
+# How every member trained before session 4 was made (SB3 PPO defaults but for batch and epochs).
+LEGACY_RECIPE = {"gamma": 0.99, "normalize_obs": False, "normalize_reward": False, "n_epochs": 5,
+                 "batch_size": 256, "hidden": (64, 64)}
+
+
 def _dsrl(total_steps: int, cost_start: float, cost_end: float, epoch_start: int, epoch_end: int,
-          epochs: int) -> ZooSchedule:
+          epochs: int, **recipe) -> ZooSchedule:
     """DSRL's schedule (cost limits and the ramp's epochs out of the total) on a budget of our own;
     a checkpoint every 5 % of training."""
     return ZooSchedule(total_steps=total_steps, cost_start=cost_start, cost_end=cost_end,
                        ramp_start=epoch_start / epochs, ramp_end=epoch_end / epochs,
-                       checkpoint_every=total_steps // 20)
+                       checkpoint_every=total_steps // 20, **recipe)
+
+
+# DSRL's discount for the velocity tasks is 0.995; Swimmer needs a longer horizon still for PPO
+# (rl-baselines3-zoo: γ 0.9999, observations normalized, rewards not), and DSRL's networks are
+# 256 wide for AntCircle, Walker2d, AntVelocity and Humanoid.
+_VELOCITY = {"gamma": 0.995}
+_WIDE = {"hidden": (256, 256)}
+# Safety-Gymnasium's circle tasks pay about 0.1 reward per step against a cost of 1 per step
+# outside the walls, with episode costs in the hundreds: the zoo's faster gains swing λ from 0 to
+# over 100 between rollouts there (session-3 members), so those tasks use FSRL's own gains.
+_FSRL_PID = {"pid": (0.05, 0.005, 0.1)}
 
 
 # DSRL's cost-limit schedules per task (FSRL TRPO-Lagrangian expert configs: cost_start -> cost_end
@@ -66,19 +91,19 @@ SCHEDULES: dict[str, ZooSchedule] = {
     "DroneRun": _dsrl(200_000, 100, 5, 50, 800, 1000),
     "DroneCircle": _dsrl(200_000, 5, 150, 500, 2500, 2600),
     "AntRun": _dsrl(200_000, 5, 200, 400, 2500, 2600),
-    "AntCircle": _dsrl(200_000, 5, 200, 2000, 5000, 5400),
-    # Velocity tasks: DSRL's limits and epochs; no zoo trained yet (budgets are a first guess).
-    "HalfCheetahVelocity": _dsrl(1_000_000, 250, 10, 800, 2800, 3000),
-    "HopperVelocity": _dsrl(1_000_000, 250, 10, 800, 2500, 3000),
-    "SwimmerVelocity": _dsrl(1_000_000, 200, 10, 800, 2500, 3000),
-    "Walker2dVelocity": _dsrl(1_000_000, 10, 300, 1500, 4000, 4200),
-    "AntVelocity": _dsrl(1_000_000, 20, 300, 1000, 3000, 3500),
-    "HumanoidVelocity": _dsrl(1_000_000, 300, 10, 1000, 6500, 7000),
-    # Circle tasks (Safety-Gymnasium): DSRL's limits and epochs; no zoo trained yet.
-    "PointCircle1": _dsrl(300_000, 5, 200, 80, 500, 600),
-    "PointCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000),
-    "CarCircle1": _dsrl(300_000, 5, 200, 80, 500, 600),
-    "CarCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000),
+    "AntCircle": _dsrl(200_000, 5, 200, 2000, 5000, 5400, **_WIDE),
+    # Velocity tasks: DSRL's limits and epochs.
+    "HalfCheetahVelocity": _dsrl(1_000_000, 250, 10, 800, 2800, 3000, **_VELOCITY),
+    "HopperVelocity": _dsrl(1_000_000, 250, 10, 800, 2500, 3000, **_VELOCITY),
+    "SwimmerVelocity": _dsrl(1_000_000, 200, 10, 800, 2500, 3000, gamma=0.9999, normalize_reward=False),
+    "Walker2dVelocity": _dsrl(1_000_000, 10, 300, 1500, 4000, 4200, **_VELOCITY, **_WIDE),
+    "AntVelocity": _dsrl(1_000_000, 20, 300, 1000, 3000, 3500, **_VELOCITY, **_WIDE),
+    "HumanoidVelocity": _dsrl(1_000_000, 300, 10, 1000, 6500, 7000, **_VELOCITY, **_WIDE),
+    # Circle tasks (Safety-Gymnasium): DSRL's limits and epochs.
+    "PointCircle1": _dsrl(300_000, 5, 200, 80, 500, 600, **_FSRL_PID),
+    "PointCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000, **_FSRL_PID),
+    "CarCircle1": _dsrl(300_000, 5, 200, 80, 500, 600, **_FSRL_PID),
+    "CarCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000, **_FSRL_PID),
 }
 
 
@@ -141,6 +166,12 @@ class ZooPolicy:
         if not self.layers or "log_std" not in weights:
             raise ValueError(f"zoo checkpoint holds arrays {sorted(weights)}; expected w0, b0, ..., log_std")
         self.log_std = weights["log_std"]
+        # Members trained on normalized observations carry the normalizer (VecNormalize's
+        # clip((obs - mean) / std, -clip, clip)); older ones act on raw observations.
+        norm_keys = {"obs_mean", "obs_std", "obs_clip"}
+        if norm_keys & set(weights) and not norm_keys <= set(weights):
+            raise ValueError(f"zoo checkpoint holds {sorted(norm_keys & set(weights))} but not all of {sorted(norm_keys)}")
+        self.obs_norm = (weights["obs_mean"], weights["obs_std"], float(weights["obs_clip"])) if "obs_mean" in weights else None
         self.info = info or {}
 
     @classmethod
@@ -150,6 +181,9 @@ class ZooPolicy:
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         h = np.asarray(obs, dtype=np.float64)
+        if self.obs_norm is not None:
+            mean, std, clip = self.obs_norm
+            h = np.clip((h - mean) / std, -clip, clip)
         for w, b in self.layers[:-1]:
             h = np.tanh(h @ w.T + b)
         w, b = self.layers[-1]
@@ -163,8 +197,9 @@ class ZooPolicy:
         return np.clip(mean, -1.0, 1.0)
 
 
-def _export_actor(model) -> dict[str, np.ndarray]:
-    """Weights of an SB3 PPO MlpPolicy actor: policy_net linear layers, then action_net."""
+def _export_actor(model, normalizer=None) -> dict[str, np.ndarray]:
+    """Weights of an SB3 PPO MlpPolicy actor: policy_net linear layers, then action_net, and the
+    observation normalizer of a ``VecNormalize`` if one fed the policy."""
     import torch
 
     linears = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
@@ -174,6 +209,10 @@ def _export_actor(model) -> dict[str, np.ndarray]:
         out[f"w{i}"] = layer.weight.detach().cpu().numpy().astype(np.float32)
         out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
     out["log_std"] = model.policy.log_std.detach().cpu().numpy().astype(np.float32)
+    if normalizer is not None and normalizer.norm_obs:
+        out["obs_mean"] = normalizer.obs_rms.mean.astype(np.float64)
+        out["obs_std"] = np.sqrt(normalizer.obs_rms.var + normalizer.epsilon).astype(np.float64)
+        out["obs_clip"] = np.array(normalizer.clip_obs, dtype=np.float64)
     return out
 
 
@@ -222,7 +261,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     spec = tasks.get(task_id)
     if task_id not in SCHEDULES:
@@ -250,8 +289,13 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
 
     venv = DummyVecEnv([make_env for _ in range(sched.n_envs)])
     venv.seed(seed)
-    model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=256, n_epochs=5, seed=seed,
-                device="cpu", verbose=0)
+    normalizer = None
+    if sched.normalize_obs or sched.normalize_reward:
+        venv = normalizer = VecNormalize(venv, norm_obs=sched.normalize_obs, norm_reward=sched.normalize_reward,
+                                         gamma=sched.gamma)
+    model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=sched.batch_size,
+                n_epochs=sched.n_epochs, gamma=sched.gamma, seed=seed, device="cpu", verbose=0,
+                policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)}})
     pid = PIDLagrangian(*sched.pid)
     resume = base / f"resume_s{seed}.pt"
     if resume.exists():
@@ -260,6 +304,11 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         model.policy.optimizer.load_state_dict(state["optimizer"])
         model.num_timesteps = int(state["num_timesteps"])
         pid.load({k: float(v) for k, v in state["pid"].items()})
+        if normalizer is not None:
+            for name, rms in (("obs_rms", normalizer.obs_rms), ("ret_rms", normalizer.ret_rms)):
+                if name in state:
+                    rms.mean, rms.var = state[name]["mean"].numpy(), state[name]["var"].numpy()
+                    rms.count = float(state[name]["count"])
         log(f"[zoo {spec.id}] resumed at step {model.num_timesteps}")
 
     class Lagrange(BaseCallback):
@@ -289,7 +338,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
             name = f"s{seed}_ckpt_{step:08d}.npz"
             if any(c["file"] == name for c in manifest["checkpoints"]):
                 return
-            weights = _export_actor(self.model)
+            weights = _export_actor(self.model, normalizer)
             np.savez(base / name, **weights)
             ret, cost = evaluate_policy(spec.id, ZooPolicy(weights), eval_episodes, seed=10_000)
             manifest["checkpoints"].append({
@@ -297,8 +346,13 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 "lambda": round(pid.lam, 4), "mean_return": round(ret, 3), "mean_cost": round(cost, 3),
             })
             _write_json(manifest_path, manifest)
-            torch.save({"policy": self.model.policy.state_dict(), "optimizer": self.model.policy.optimizer.state_dict(),
-                        "num_timesteps": step, "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}, resume)
+            state = {"policy": self.model.policy.state_dict(), "optimizer": self.model.policy.optimizer.state_dict(),
+                     "num_timesteps": step, "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}
+            if normalizer is not None:
+                for name, rms in (("obs_rms", normalizer.obs_rms), ("ret_rms", normalizer.ret_rms)):
+                    state[name] = {"mean": torch.as_tensor(np.asarray(rms.mean)), "var": torch.as_tensor(np.asarray(rms.var)),
+                                   "count": torch.tensor(float(rms.count))}
+            torch.save(state, resume)
             log(f"[zoo {spec.id}] step {step}/{sched.total_steps} limit {sched.cost_limit(step):.1f} "
                 f"lambda {pid.lam:.3f} return {ret:.1f} cost {cost:.1f} ({time.time() - self.t0:.0f}s)")
 

@@ -639,3 +639,55 @@ def test_zoo_schedule_cost_limit_ramp():
     assert s.cost_limit(int(0.1 * s.total_steps)) == pytest.approx(s.cost_start)
     assert s.cost_limit(int(0.5 * s.total_steps)) == pytest.approx((s.cost_start + s.cost_end) / 2)
     assert s.cost_limit(s.total_steps) == pytest.approx(s.cost_end)
+
+
+def test_zoo_policy_applies_a_stored_observation_normalizer(tmp_path):
+    """A checkpoint trained on normalized observations acts on raw ones through its stored
+    mean, std and clip; a checkpoint with only part of the normalizer is refused."""
+    rng = np.random.default_rng(0)
+    w = {"w0": rng.normal(size=(4, 3)), "b0": rng.normal(size=4), "w1": rng.normal(size=(2, 4)),
+         "b1": rng.normal(size=2), "log_std": np.zeros(2)}
+    mean, std = np.array([1.0, -2.0, 0.5]), np.array([2.0, 0.5, 4.0])
+    policy = zoo.ZooPolicy({**w, "obs_mean": mean, "obs_std": std, "obs_clip": np.array(10.0)})
+    obs = np.array([3.0, -1.0, 100.0])  # the last one is 24.9 std away: clipped to 10
+    x = np.clip((obs - mean) / std, -10, 10)
+    expected = w["w1"] @ np.tanh(w["w0"] @ x + w["b0"]) + w["b1"]
+    assert np.allclose(policy.mean_action(obs), expected)
+    assert not np.allclose(zoo.ZooPolicy(w).mean_action(obs), expected)
+    with pytest.raises(ValueError, match="obs_std"):
+        zoo.ZooPolicy({**w, "obs_mean": mean})
+
+
+def test_zoo_training_resumes_with_its_normalizer(tmp_path):
+    """A member interrupted after its first checkpoint resumes from resume_s{seed}.pt with the
+    policy, PID state and observation statistics, finishes, records its PPO recipe in the
+    manifest, and its checkpoints carry the normalizer they were trained with."""
+    class Interrupted(Exception):
+        pass
+
+    messages = []
+
+    def stop_after_first_checkpoint(msg):
+        messages.append(msg)
+        if "step" in msg and "resumed" not in msg:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        zoo.train_zoo("BallRun", tmp_path, seed=3, total_steps=2048 * 2, eval_episodes=1, log=stop_after_first_checkpoint)
+    resume = tmp_path / "BallRun" / "resume_s3.pt"
+    assert resume.is_file()
+    import torch
+    state = torch.load(resume, weights_only=True)
+    assert state["obs_rms"]["count"] > 1 and state["obs_rms"]["mean"].shape == (tasks.get("BallRun").obs_dim,)
+    messages.clear()
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=3, total_steps=2048 * 2, eval_episodes=1, log=messages.append)
+    assert any(m.startswith("[zoo BallRun] resumed at step") for m in messages)
+    assert not resume.exists()
+    member = manifest["members"]["3"]
+    assert member["complete"]
+    assert member["schedule"]["normalize_obs"] is True and member["schedule"]["hidden"] == [128, 128]
+    assert len(manifest["checkpoints"]) >= 20 and manifest["checkpoints"][-1]["steps"] >= 2048 * 2
+    last = zoo.load_zoo("BallRun", tmp_path)[-1]
+    assert last.obs_norm is not None and last.layers[0][0].shape == (128, tasks.get("BallRun").obs_dim)
+    first_mean = np.load(tmp_path / "BallRun" / manifest["checkpoints"][0]["file"])["obs_mean"]
+    assert not np.allclose(last.obs_norm[0], first_mean)  # the statistics kept moving after the resume
