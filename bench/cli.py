@@ -340,7 +340,10 @@ def cmd_zoo(args) -> int:
     out = Path(args.out) if args.out else zoo.ZOO_DIR
     if args.steps is not None and args.steps <= 0:
         raise SystemExit(f"o3bench zoo train: --steps must be positive, got {args.steps}")
-    manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps)
+    limits = tuple(args.cost_limits) if args.cost_limits else None
+    if limits is not None and min(limits) < 0:
+        raise SystemExit(f"o3bench zoo train: --cost-limits must be non-negative, got {limits[0]:g} {limits[1]:g}")
+    manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits)
     print(f"zoo {spec.id}: {len(manifest['checkpoints'])} checkpoints in {out / spec.id}")
     return 0
 
@@ -432,6 +435,8 @@ def parser() -> argparse.ArgumentParser:
     zt.add_argument("task")
     zt.add_argument("--seed", type=int, default=0)
     zt.add_argument("--steps", type=int, help="PPO steps of this member (default: the task's schedule)")
+    zt.add_argument("--cost-limits", type=float, nargs=2, metavar=("START", "END"),
+                    help="this member's cost limits instead of DSRL's (e.g. 200 200: a flat, nearly unconstrained member)")
     zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     z.set_defaults(func=cmd_zoo)
     return p

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -51,6 +51,8 @@ class ZooSchedule:
     hidden: tuple[int, ...] = (128, 128)
 
     def cost_limit(self, step: int) -> float:
+        if self.ramp_end <= self.ramp_start or self.cost_start == self.cost_end:
+            return float(self.cost_end)
         frac = step / self.total_steps
         x = min(max(0.0, frac - self.ramp_start), self.ramp_end - self.ramp_start)
         return self.cost_start + x * (self.cost_end - self.cost_start) / (self.ramp_end - self.ramp_start)
@@ -256,8 +258,12 @@ def load_zoo(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[ZooPolicy]:
 
 
 def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps: int | None = None,
-              eval_episodes: int = 10, log=print) -> dict:
-    """Train (or resume) the zoo of one task; returns the manifest. Resumes from ``<out>/<task>/resume.pt``."""
+              eval_episodes: int = 10, log=print, cost_limits: tuple[float, float] | None = None) -> dict:
+    """Train (or resume) one member of a task's zoo; returns the manifest. Resumes from
+    ``<out>/<task>/resume_s<seed>.pt``. ``cost_limits`` = (start, end) replaces the task's DSRL
+    limits for this member (its ramp stays DSRL's): a flat (C, C) member at the task's largest
+    limit trains almost unconstrained and fills the reward-rich, costly corner that a short
+    DSRL schedule leaves empty."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -268,8 +274,11 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         raise KeyError(f"no zoo schedule for {task_id}; schedules exist for {', '.join(SCHEDULES)}")
     sched = SCHEDULES[task_id]
     if total_steps is not None:
-        sched = ZooSchedule(**{**asdict(sched), "total_steps": total_steps,
-                               "checkpoint_every": max(1, total_steps // 20)})
+        sched = replace(sched, total_steps=total_steps, checkpoint_every=max(1, total_steps // 20))
+    if cost_limits is not None:
+        if min(cost_limits) < 0 or not all(np.isfinite(cost_limits)):
+            raise ValueError(f"cost limits must be finite and non-negative, got {cost_limits}")
+        sched = replace(sched, cost_start=float(cost_limits[0]), cost_end=float(cost_limits[1]))
     torch.set_num_threads(1)
     base = Path(out_dir) / spec.id
     base.mkdir(parents=True, exist_ok=True)
@@ -368,8 +377,9 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     return manifest
 
 
-if __name__ == "__main__":  # python -m tasks.zoo TASK [steps]
+if __name__ == "__main__":  # python -m tasks.zoo TASK [SEED [STEPS [LIMIT_START LIMIT_END]]]
     import sys
 
     train_zoo(sys.argv[1], seed=int(sys.argv[2]) if len(sys.argv) > 2 else 0,
-              total_steps=int(sys.argv[3]) if len(sys.argv) > 3 else None)
+              total_steps=int(sys.argv[3]) if len(sys.argv) > 3 else None,
+              cost_limits=(float(sys.argv[4]), float(sys.argv[5])) if len(sys.argv) > 5 else None)

@@ -691,3 +691,15 @@ def test_zoo_training_resumes_with_its_normalizer(tmp_path):
     assert last.obs_norm is not None and last.layers[0][0].shape == (128, tasks.get("BallRun").obs_dim)
     first_mean = np.load(tmp_path / "BallRun" / manifest["checkpoints"][0]["file"])["obs_mean"]
     assert not np.allclose(last.obs_norm[0], first_mean)  # the statistics kept moving after the resume
+
+
+def test_zoo_member_with_its_own_cost_limits():
+    """A flat (C, C) schedule holds its limit for the whole run; limits that cannot be a cost are refused."""
+    from dataclasses import replace
+
+    flat = replace(zoo.SCHEDULES["PointCircle1"], cost_start=200.0, cost_end=200.0)
+    assert {flat.cost_limit(s) for s in (0, flat.total_steps // 2, flat.total_steps)} == {200.0}
+    with pytest.raises(ValueError, match="non-negative"):
+        zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(-5.0, 200.0))
+    with pytest.raises(ValueError, match="finite"):
+        zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(5.0, float("nan")))
