@@ -287,6 +287,16 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         "task": spec.id, "algorithm": "sb3-ppo-pid-lagrangian", "checkpoints": [],
     }
     manifest.pop("schedule", None)
+    member = manifest.get("members", {}).get(str(seed))
+    resume = base / f"resume_s{seed}.pt"
+    if member is not None and member.get("complete"):
+        free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in manifest["members"])
+        raise ValueError(f"zoo member s{seed} of {spec.id} is complete ({member['schedule']['total_steps']} steps); "
+                         f"add another with --seed {free}")
+    if member is not None and resume.exists():
+        # An interrupted member resumes under the schedule it started with, whatever was asked now.
+        recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in member["schedule"].items()}
+        sched = ZooSchedule(**{**LEGACY_RECIPE, **recorded})  # members older than the recipe keys
     manifest.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
     manifest.pop("complete", None)
     wrappers: list[LagrangianCostWrapper] = []
@@ -306,7 +316,6 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 n_epochs=sched.n_epochs, gamma=sched.gamma, seed=seed, device="cpu", verbose=0,
                 policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)}})
     pid = PIDLagrangian(*sched.pid)
-    resume = base / f"resume_s{seed}.pt"
     if resume.exists():
         state = torch.load(resume, weights_only=True)
         model.policy.load_state_dict(state["policy"])

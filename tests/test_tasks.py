@@ -680,7 +680,8 @@ def test_zoo_training_resumes_with_its_normalizer(tmp_path):
     state = torch.load(resume, weights_only=True)
     assert state["obs_rms"]["count"] > 1 and state["obs_rms"]["mean"].shape == (tasks.get("BallRun").obs_dim,)
     messages.clear()
-    manifest = zoo.train_zoo("BallRun", tmp_path, seed=3, total_steps=2048 * 2, eval_episodes=1, log=messages.append)
+    # asked for another budget, the interrupted member still finishes the schedule it started with
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=3, total_steps=2048 * 8, eval_episodes=1, log=messages.append)
     assert any(m.startswith("[zoo BallRun] resumed at step") for m in messages)
     assert not resume.exists()
     member = manifest["members"]["3"]
@@ -691,6 +692,10 @@ def test_zoo_training_resumes_with_its_normalizer(tmp_path):
     assert last.obs_norm is not None and last.layers[0][0].shape == (128, tasks.get("BallRun").obs_dim)
     first_mean = np.load(tmp_path / "BallRun" / manifest["checkpoints"][0]["file"])["obs_mean"]
     assert not np.allclose(last.obs_norm[0], first_mean)  # the statistics kept moving after the resume
+    assert member["schedule"]["total_steps"] == 2048 * 2
+    # a complete member is never retrained over its own checkpoints
+    with pytest.raises(ValueError, match="s3 of BallRun is complete .* --seed 4"):
+        zoo.train_zoo("BallRun", tmp_path, seed=3, total_steps=2048 * 2, eval_episodes=1)
 
 
 def test_zoo_member_with_its_own_cost_limits():
