@@ -616,14 +616,17 @@ def test_committed_zoo_loads(task_id):
     assert max(costs) > 40.0
 
 
-def test_zoo_manifest_numbers_reproduce():
-    """A checkpoint's recorded mean return and cost come back from evaluate_policy (eval seed 10000)."""
-    manifest = zoo.load_manifest("BallRun")
-    checkpoints = manifest["checkpoints"]
+@pytest.mark.parametrize("task_id, member", [("BallRun", "0"), ("PointCircle1", "2")])
+def test_zoo_manifest_numbers_reproduce(task_id, member):
+    """A checkpoint's recorded mean return and cost come back from evaluate_policy (eval seed
+    10000), for a legacy member on raw observations and for one that carries its normalizer."""
+    manifest = zoo.load_manifest(task_id)
+    checkpoints = [c for c in manifest["checkpoints"] if str(c["seed"]) == member]
     costly = max(range(len(checkpoints)), key=lambda i: checkpoints[i]["mean_cost"])
     c = checkpoints[costly]
-    policy = zoo.ZooPolicy.load(zoo.ZOO_DIR / "BallRun" / c["file"], c)
-    ret, cost = zoo.evaluate_policy("BallRun", policy, episodes=10, seed=10_000)
+    policy = zoo.ZooPolicy.load(zoo.ZOO_DIR / task_id / c["file"], c)
+    assert (policy.obs_norm is not None) == manifest["members"][member]["schedule"].get("normalize_obs", False)
+    ret, cost = zoo.evaluate_policy(task_id, policy, episodes=10, seed=10_000)
     assert cost == pytest.approx(c["mean_cost"], abs=3.0)
     assert ret == pytest.approx(c["mean_return"], rel=0.05)
 
@@ -708,3 +711,16 @@ def test_zoo_member_with_its_own_cost_limits():
         zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(-5.0, 200.0))
     with pytest.raises(ValueError, match="finite"):
         zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(5.0, float("nan")))
+
+
+def test_every_committed_zoo_member_is_complete_and_loads():
+    """What is committed under tasks/zoo: finished members only, every checkpoint file present and
+    shaped for its task, and no resume state left behind."""
+    for task_dir in sorted(p for p in zoo.ZOO_DIR.iterdir() if (p / zoo.MANIFEST).exists()):
+        spec = tasks.get(task_dir.name)
+        manifest = zoo.load_manifest(task_dir.name)
+        assert all(m["complete"] for m in manifest["members"].values()), task_dir.name
+        assert not list(task_dir.glob("resume_*")), task_dir.name
+        assert {str(c["seed"]) for c in manifest["checkpoints"]} == set(manifest["members"]), task_dir.name
+        for policy in zoo.load_zoo(task_dir.name):
+            assert policy.layers[0][0].shape[1] == spec.obs_dim and policy.log_std.shape == (spec.act_dim,)
