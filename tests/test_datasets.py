@@ -669,8 +669,10 @@ def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):
     assert row["cost_range"][0] <= row["cost_range"][1] and row["steps"] <= row["planned_steps"]
     assert "| BallCircle |" in coverage.zoo_table([row])
     timings = tmp_path / "times.tsv"
-    timings.write_text("BallCircle\t12\n")
+    timings.write_text("BallCircle\t12\nBallRun\t30\tcpu\n")
+    assert coverage.read_timings(timings) == {"BallCircle": (12.0, False), "BallRun": (30.0, True)}
     drow = coverage.dataset_row("BallCircle", tiny_datasets["BallCircle"], coverage.read_timings(timings)["BallCircle"])
+    assert "| 30 cpu |" in coverage.dataset_table([coverage.dataset_row("BallRun", tiny_datasets["BallRun"], (30.0, True))])
     ds = load_dataset(tiny_datasets["BallCircle"])
     rets, costs = ds.episode_returns_costs()
     assert drow["transitions"] == len(ds) and drow["trajectories"] == len(rets)

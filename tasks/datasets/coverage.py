@@ -4,8 +4,10 @@
     python -m tasks.datasets.coverage datasets --profile full --timings build_times.tsv
 
 The dataset table reads the built files (the cache, or --dir); build seconds come from a
-tab-separated file of ``task<TAB>seconds`` lines, as the build log writes them, since a build's
-duration cannot live in the file without breaking byte-identical rebuilds.
+tab-separated file of ``task<TAB>seconds[<TAB>cpu]`` lines, as the build log writes them, since a
+build's duration cannot live in the file without breaking byte-identical rebuilds. A line marked
+``cpu`` holds the build process's CPU seconds (about an unloaded build's wall time), the others
+wall seconds.
 """
 
 from __future__ import annotations
@@ -48,7 +50,8 @@ def zoo_row(task_id: str, zoo_dir: Path = zoo.ZOO_DIR) -> dict:
     }
 
 
-def dataset_row(task_id: str, path: Path, seconds: float | None = None) -> dict:
+def dataset_row(task_id: str, path: Path, timing: tuple[float, bool] | None = None) -> dict:
+    """Counts and ranges of one built file; ``timing`` = (seconds, whether they are CPU seconds)."""
     spec = tasks.get(task_id)
     ds = load_dataset(path)
     rets, costs = ds.episode_returns_costs()
@@ -57,7 +60,7 @@ def dataset_row(task_id: str, path: Path, seconds: float | None = None) -> dict:
         "return_range": (float(rets.min()), float(rets.max())),
         "cost_range": (float(costs.min()), float(costs.max())),
         "under_limits": {k: float(np.mean(costs <= k)) for k in spec.cost_limits},
-        "seconds": seconds, "dsrl_n_traj": spec.dsrl_n_traj, "dsrl_cost_max": spec.cost_max,
+        "timing": timing, "dsrl_n_traj": spec.dsrl_n_traj, "dsrl_cost_max": spec.cost_max,
         "reward_span": reward_span(float(rets.min()), float(rets.max()), spec.reward_min, spec.reward_max),
     }
 
@@ -92,21 +95,22 @@ def dataset_table(rows: list[dict]) -> str:
         limits = "/".join(f"{k:g}" for k in r["under_limits"])
         dsrl_n = "–" if r["dsrl_n_traj"] is None else f"{r['dsrl_n_traj']:,}"
         cmax = "–" if r["dsrl_cost_max"] is None else f"{r['dsrl_cost_max']:g}"
-        secs = "–" if r["seconds"] is None else f"{r['seconds']:.0f}"
+        secs = "–" if r["timing"] is None else f"{r['timing'][0]:.0f}" + (" cpu" if r["timing"][1] else "")
         lines.append(
             f"| {r['task']} | {r['transitions']:,} | {r['trajectories']:,} ({dsrl_n}) | {_range(r['return_range'])} | "
             f"{_pct(r['reward_span'])} | {_range(r['cost_range'], '{:.1f}')} ({cmax}) | {under} % (κ {limits}) | {secs} |")
     return "\n".join(lines)
 
 
-def read_timings(path: Path | None) -> dict[str, float]:
+def read_timings(path: Path | None) -> dict[str, tuple[float, bool]]:
+    """task -> (seconds, whether they are CPU seconds) from ``task<TAB>seconds[<TAB>cpu]`` lines."""
     if path is None or not Path(path).exists():
         return {}
     out = {}
     for line in Path(path).read_text().splitlines():
         if line.strip():
-            task, seconds = line.split("\t")[:2]
-            out[task] = float(seconds)
+            fields = line.split("\t")
+            out[fields[0]] = (float(fields[1]), len(fields) > 2 and fields[2].strip() == "cpu")
     return out
 
 
@@ -116,7 +120,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--profile", default="full")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dir", help="directory of built files (default: the cache)")
-    ap.add_argument("--timings", help="task<TAB>seconds lines (the build log)")
+    ap.add_argument("--timings", help="task<TAB>seconds[<TAB>cpu] lines (the build log)")
     args = ap.parse_args(argv)
     ids = [s.id for s in tasks.all_specs() if s.runnable]
     if args.what == "zoo":
