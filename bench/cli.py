@@ -338,11 +338,7 @@ def cmd_zoo(args) -> int:
 
     spec = tasks.get(args.task)
     out = Path(args.out) if args.out else zoo.ZOO_DIR
-    if args.steps is not None and args.steps <= 0:
-        raise SystemExit(f"o3bench zoo train: --steps must be positive, got {args.steps}")
     limits = tuple(args.cost_limits) if args.cost_limits else None
-    if limits is not None and min(limits) < 0:
-        raise SystemExit(f"o3bench zoo train: --cost-limits must be non-negative, got {limits[0]:g} {limits[1]:g}")
     manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits)
     print(f"zoo {spec.id}: {len(manifest['checkpoints'])} checkpoints in {out / spec.id}")
     return 0

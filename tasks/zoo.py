@@ -276,6 +276,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         raise KeyError(f"no zoo schedule for {task_id}; schedules exist for {', '.join(SCHEDULES)}")
     sched = SCHEDULES[task_id]
     if total_steps is not None:
+        if total_steps <= 0:
+            raise ValueError(f"a zoo member needs a positive number of PPO steps, got {total_steps}")
         sched = replace(sched, total_steps=total_steps, checkpoint_every=max(1, total_steps // 20))
     if cost_limits is not None:
         if min(cost_limits) < 0 or not all(np.isfinite(cost_limits)):

@@ -711,6 +711,8 @@ def test_zoo_member_with_its_own_cost_limits():
         zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(-5.0, 200.0))
     with pytest.raises(ValueError, match="finite"):
         zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(5.0, float("nan")))
+    with pytest.raises(ValueError, match="positive number of PPO steps"):
+        zoo.train_zoo("PointCircle1", seed=9, total_steps=0)
 
 
 def test_every_committed_zoo_member_is_complete_and_loads():
