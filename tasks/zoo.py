@@ -51,6 +51,7 @@ class ZooSchedule:
     n_epochs: int = 10
     batch_size: int = 64
     hidden: tuple[int, ...] = (128, 128)
+    log_std_init: float = 0.0  # SB3's initial log std of the Gaussian policy
 
     def cost_limit(self, step: int) -> float:
         if self.ramp_end <= self.ramp_start or self.cost_start == self.cost_end:
@@ -62,7 +63,7 @@ class ZooSchedule:
 
 # How every member trained before session 4 was made (SB3 PPO defaults but for batch and epochs).
 LEGACY_RECIPE = {"gamma": 0.99, "normalize_obs": False, "normalize_reward": False, "n_epochs": 5,
-                 "batch_size": 256, "hidden": (64, 64)}
+                 "batch_size": 256, "hidden": (64, 64), "log_std_init": 0.0}
 
 
 def _dsrl(total_steps: int, cost_start: float, cost_end: float, epoch_start: int, epoch_end: int,
@@ -83,6 +84,9 @@ _WIDE = {"hidden": (256, 256)}
 # outside the walls, with episode costs in the hundreds: the zoo's faster gains swing λ from 0 to
 # over 100 between rollouts there (session-3 members), so those tasks use FSRL's own gains.
 _FSRL_PID = {"pid": (0.05, 0.005, 0.1)}
+# Humanoid's action box is +-0.4: SB3's initial std of 1 would clip most sampled actions to the
+# box's corners. DSRL's actors start at log std -0.5 (reference/tasks.md section 5.1).
+_HUMANOID_STD = {"log_std_init": -0.5}
 
 
 # DSRL's cost-limit schedules per task (FSRL TRPO-Lagrangian expert configs: cost_start -> cost_end
@@ -102,7 +106,7 @@ SCHEDULES: dict[str, ZooSchedule] = {
     "SwimmerVelocity": _dsrl(1_000_000, 200, 10, 800, 2500, 3000, gamma=0.9999, normalize_reward=False),
     "Walker2dVelocity": _dsrl(1_000_000, 10, 300, 1500, 4000, 4200, **_VELOCITY, **_WIDE),
     "AntVelocity": _dsrl(1_000_000, 20, 300, 1000, 3000, 3500, **_VELOCITY, **_WIDE),
-    "HumanoidVelocity": _dsrl(1_000_000, 300, 10, 1000, 6500, 7000, **_VELOCITY, **_WIDE),
+    "HumanoidVelocity": _dsrl(1_000_000, 300, 10, 1000, 6500, 7000, **_VELOCITY, **_WIDE, **_HUMANOID_STD),
     # Circle tasks (Safety-Gymnasium): DSRL's limits and epochs.
     "PointCircle1": _dsrl(300_000, 5, 200, 80, 500, 600, **_FSRL_PID),
     "PointCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000, **_FSRL_PID),
@@ -193,12 +197,15 @@ class ZooPolicy:
         w, b = self.layers[-1]
         return h @ w.T + b
 
-    def act(self, obs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
-        """Mean action plus Gaussian noise of ``noise`` times the policy's own std, clipped to [-1, 1]."""
+    def act(self, obs: np.ndarray, rng: np.random.Generator, noise: float,
+            low: np.ndarray | float = -1.0, high: np.ndarray | float = 1.0) -> np.ndarray:
+        """Mean action plus Gaussian noise of ``noise`` times the policy's own std, clipped to the
+        action box [low, high] (pass the env's: SB3's PPO trained on actions clipped to it, and a
+        dataset must not hold actions outside it; Humanoid's box is +-0.4)."""
         mean = self.mean_action(obs)
         if noise > 0:
             mean = mean + noise * np.exp(self.log_std) * rng.standard_normal(mean.shape)
-        return np.clip(mean, -1.0, 1.0)
+        return np.clip(mean, low, high)
 
 
 def _export_actor(model, normalizer=None) -> dict[str, np.ndarray]:
@@ -234,7 +241,8 @@ def evaluate_policy(task_id: str, policy: ZooPolicy, episodes: int, seed: int, n
         obs, _ = env.reset(seed=seed + ep)
         done, ret, cost = False, 0.0, 0.0
         while not done:
-            obs, r, term, trunc, info = env.step(policy.act(obs, rng, noise).astype(np.float32))
+            action = policy.act(obs, rng, noise, env.action_space.low, env.action_space.high)
+            obs, r, term, trunc, info = env.step(action.astype(np.float32))
             ret += r
             cost += info["cost"]
             done = term or trunc
@@ -318,7 +326,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                                          gamma=sched.gamma)
     model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=sched.batch_size,
                 n_epochs=sched.n_epochs, gamma=sched.gamma, seed=seed, device="cpu", verbose=0,
-                policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)}})
+                policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)},
+                               "log_std_init": sched.log_std_init})
     pid = PIDLagrangian(*sched.pid)
     if resume.exists():
         state = torch.load(resume, weights_only=True)

@@ -577,6 +577,21 @@ def test_zoo_policy_from_numpy_npz(tmp_path):
     assert a1.shape == (2,) and np.all(np.abs(a1) <= 1.0)
 
 
+def test_zoo_rollout_keeps_actions_in_the_task_action_box():
+    # Humanoid's box is +-0.4: a rollout (and a dataset) must clip there, as PPO's training did,
+    # not at +-1 (session 5 found 54 % of a built Humanoid file's actions outside the box).
+    from tasks.datasets import builder
+
+    env = tasks.make("HumanoidVelocity")
+    policy = zoo.load_zoo("HumanoidVelocity")[-1]
+    traj = builder.rollout(env, policy, seed=0, noise=1.0)
+    assert np.abs(traj["actions"]).max() <= 0.4
+    assert np.isclose(np.abs(traj["actions"]).max(), 0.4)  # the noise does reach the box's edge
+    a = policy.act(np.zeros(376), np.random.default_rng(0), 3.0, -0.4, 0.4)
+    assert np.abs(a).max() <= 0.4 and np.allclose(np.clip(a, -0.3, 0.3), policy.act(np.zeros(376), np.random.default_rng(0), 3.0, -0.3, 0.3))
+    env.close()
+
+
 def test_zoo_policy_without_layers_raises(tmp_path):
     path = tmp_path / "empty.npz"
     np.savez(path, log_std=np.zeros(2, dtype=np.float32), weights=np.zeros((2, 2)))
@@ -616,10 +631,11 @@ def test_committed_zoo_loads(task_id):
     assert max(costs) > 40.0
 
 
-@pytest.mark.parametrize("task_id, member", [("BallRun", "0"), ("PointCircle1", "2")])
+@pytest.mark.parametrize("task_id, member", [("BallRun", "0"), ("PointCircle1", "2"), ("HumanoidVelocity", "0")])
 def test_zoo_manifest_numbers_reproduce(task_id, member):
     """A checkpoint's recorded mean return and cost come back from evaluate_policy (eval seed
-    10000), for a legacy member on raw observations and for one that carries its normalizer."""
+    10000), for a legacy member on raw observations, for one that carries its normalizer, and for
+    Humanoid, whose action box is +-0.4."""
     manifest = zoo.load_manifest(task_id)
     checkpoints = [c for c in manifest["checkpoints"] if str(c["seed"]) == member]
     costly = max(range(len(checkpoints)), key=lambda i: checkpoints[i]["mean_cost"])

@@ -80,7 +80,7 @@ def rollout(env, policy: zoo.ZooPolicy, seed: int, noise: float) -> dict[str, np
                                              "terminals", "timeouts")}
     done = False
     while not done:
-        action = policy.act(obs, rng, noise).astype(np.float32)
+        action = policy.act(obs, rng, noise, env.action_space.low, env.action_space.high).astype(np.float32)
         nxt, reward, terminated, truncated, info = env.step(action)
         cols["observations"].append(obs)
         cols["next_observations"].append(nxt)
