@@ -731,6 +731,20 @@ def test_zoo_member_with_its_own_cost_limits():
         zoo.train_zoo("PointCircle1", seed=9, total_steps=0)
 
 
+def test_zoo_member_starts_from_its_recipe_log_std(tmp_path, monkeypatch):
+    """The recipe's initial log std reaches SB3's policy and the manifest (Humanoid's box is
+    +-0.4, so its members start at DSRL's -0.5 rather than SB3's 0)."""
+    from dataclasses import replace
+
+    assert zoo.SCHEDULES["HumanoidVelocity"].log_std_init == -0.5
+    assert zoo.SCHEDULES["BallRun"].log_std_init == 0.0
+    monkeypatch.setitem(zoo.SCHEDULES, "BallRun", replace(zoo.SCHEDULES["BallRun"], log_std_init=-2.0))
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=0, total_steps=2048, eval_episodes=1, log=lambda m: None)
+    assert manifest["members"]["0"]["schedule"]["log_std_init"] == -2.0
+    first = zoo.load_zoo("BallRun", tmp_path)[0]
+    np.testing.assert_allclose(first.log_std, -2.0, atol=0.1)  # one PPO update moves it little
+
+
 def test_every_committed_zoo_member_is_complete_and_loads():
     """What is committed under tasks/zoo: finished members only, every checkpoint file present and
     shaped for its task, and no resume state left behind."""
