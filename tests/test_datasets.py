@@ -636,23 +636,31 @@ def test_summary(built):
     assert "content_sha256" not in s["attrs"] and s["attrs"]["o3bench_task"] == "BallRun"
 
 
-def test_a_build_from_an_older_zoo_is_recognised_as_stale(tiny_datasets, tmp_path):
-    """resolve() rebuilds a cached profile build when the zoo has changed since (a member added)."""
+def test_a_build_from_an_older_zoo_or_builder_is_recognised_as_stale(tiny_datasets, tmp_path):
+    """resolve() rebuilds a cached profile build when the zoo has changed since (a member added)
+    or an older builder wrote it."""
     import json
     import shutil
 
-    from tasks.datasets.builder import built_from_current_zoo
+    import h5py
+
+    from tasks.datasets.builder import is_current_build
     from tasks.zoo import ZOO_DIR
 
     path = tiny_datasets["BallRun"]
-    assert built_from_current_zoo(path, "BallRun")
+    assert is_current_build(path, "BallRun")
     zoo_copy = tmp_path / "zoo"
     shutil.copytree(ZOO_DIR / "BallRun", zoo_copy / "BallRun")
-    assert built_from_current_zoo(path, "BallRun", zoo_copy)
+    assert is_current_build(path, "BallRun", zoo_copy)
     manifest = json.loads((zoo_copy / "BallRun" / "manifest.json").read_text())
     manifest["checkpoints"].append({**manifest["checkpoints"][-1], "file": "s9_ckpt_00000001.npz", "seed": 9})
     (zoo_copy / "BallRun" / "manifest.json").write_text(json.dumps(manifest))
-    assert not built_from_current_zoo(path, "BallRun", zoo_copy)
+    assert not is_current_build(path, "BallRun", zoo_copy)
+    older = tmp_path / "older.hdf5"
+    shutil.copy(path, older)
+    with h5py.File(older, "r+") as f:
+        f.attrs["builder_version"] = "1"
+    assert is_current_build(path, "BallRun") and not is_current_build(older, "BallRun")
 
 
 def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):

@@ -21,7 +21,9 @@ from tasks import zoo
 from tasks.datasets.io import data_dir, dsrl_dirs, load_dataset, write_dataset
 from tasks.datasets.schema import Dataset, DatasetError
 
-BUILDER_VERSION = "1"
+# Bumped whenever the rollout or filter changes what a build writes, so cached builds of an older
+# builder are rebuilt. 2: actions clipped to the task's action box (Humanoid's +-0.4), not +-1.
+BUILDER_VERSION = "2"
 
 
 @dataclass(frozen=True)
@@ -97,15 +99,18 @@ def manifest_sha256(manifest: dict) -> str:
     return hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
 
 
-def built_from_current_zoo(path: Path, task_id: str, zoo_dir: Path = zoo.ZOO_DIR) -> bool:
-    """Whether a built file's recorded zoo manifest is the zoo as it stands (a member added or
-    extended since makes the cached build stale)."""
+def is_current_build(path: Path, task_id: str, zoo_dir: Path = zoo.ZOO_DIR) -> bool:
+    """Whether a built file came from this builder version and from the zoo as it stands (a member
+    added or extended since, or a changed builder, makes the cached build stale)."""
     import h5py
 
     try:
         with h5py.File(path, "r") as f:
             recorded = json.loads(f.attrs["zoo"]).get("manifest_sha256")
+            version = str(f.attrs.get("builder_version", ""))
     except (OSError, KeyError, ValueError):
+        return False
+    if version != BUILDER_VERSION:
         return False
     try:
         return recorded == manifest_sha256(zoo.load_manifest(task_id, zoo_dir))
@@ -170,8 +175,9 @@ def resolve(task_id: str, source: str = "quick", seed: int = 0, build_missing: b
         raise DatasetError(f"{spec.id} has no native environment yet, so no dataset can be built for it")
     if source in PROFILES:
         path = dataset_path(spec.id, source, seed)
-        if path.exists() and build_missing and not built_from_current_zoo(path, spec.id):
-            print(f"o3bench: {path.name} was built from an older zoo of {spec.id}; rebuilding", file=sys.stderr)
+        if path.exists() and build_missing and not is_current_build(path, spec.id):
+            print(f"o3bench: {path.name} was built by an older builder or from an older zoo of {spec.id}; rebuilding",
+                  file=sys.stderr)
             build(spec.id, source, seed)
         if not path.exists():
             if not build_missing:
