@@ -198,10 +198,10 @@ class ZooPolicy:
         return h @ w.T + b
 
     def act(self, obs: np.ndarray, rng: np.random.Generator, noise: float,
-            low: np.ndarray | float = -1.0, high: np.ndarray | float = 1.0) -> np.ndarray:
+            low: np.ndarray | float, high: np.ndarray | float) -> np.ndarray:
         """Mean action plus Gaussian noise of ``noise`` times the policy's own std, clipped to the
-        action box [low, high] (pass the env's: SB3's PPO trained on actions clipped to it, and a
-        dataset must not hold actions outside it; Humanoid's box is +-0.4)."""
+        env's action box [low, high]: SB3's PPO trained on actions clipped to it, and a dataset
+        must not hold actions outside it (no default, since Humanoid's box is +-0.4)."""
         mean = self.mean_action(obs)
         if noise > 0:
             mean = mean + noise * np.exp(self.log_std) * rng.standard_normal(mean.shape)

@@ -570,9 +570,9 @@ def test_zoo_policy_from_numpy_npz(tmp_path):
     h = np.tanh(w["w1"] @ h + w["b1"])
     mean = w["w2"] @ h + w["b2"]
     np.testing.assert_allclose(policy.mean_action(obs), mean, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(policy.act(obs, np.random.default_rng(1), 0.0), np.clip(mean, -1, 1), rtol=1e-5, atol=1e-6)
-    a1 = policy.act(obs, np.random.default_rng(7), 1.0)
-    a2 = policy.act(obs, np.random.default_rng(7), 1.0)
+    np.testing.assert_allclose(policy.act(obs, np.random.default_rng(1), 0.0, -1.0, 1.0), np.clip(mean, -1, 1), rtol=1e-5, atol=1e-6)
+    a1 = policy.act(obs, np.random.default_rng(7), 1.0, -1.0, 1.0)
+    a2 = policy.act(obs, np.random.default_rng(7), 1.0, -1.0, 1.0)
     np.testing.assert_array_equal(a1, a2)
     assert a1.shape == (2,) and np.all(np.abs(a1) <= 1.0)
 
@@ -625,7 +625,7 @@ def test_committed_zoo_loads(task_id):
         assert policy.layers[0][0].shape[1] == spec.obs_dim
         assert policy.layers[-1][0].shape[0] == spec.act_dim
         assert policy.log_std.shape == (spec.act_dim,)
-        assert policy.act(obs, np.random.default_rng(0), 0.5).shape == (spec.act_dim,)
+        assert policy.act(obs, np.random.default_rng(0), 0.5, -1.0, 1.0).shape == (spec.act_dim,)
     costs = [c["mean_cost"] for c in checkpoints]
     assert min(costs) == 0.0
     assert max(costs) > 40.0
