@@ -253,12 +253,21 @@ def evaluate_policy(task_id: str, policy: ZooPolicy, episodes: int, seed: int, n
 
 
 def load_manifest(task_id: str, zoo_dir: Path = ZOO_DIR) -> dict:
+    """The zoo's manifest, restricted to complete members: a member still training (or
+    interrupted) in the background is not part of the zoo yet, so builds, their staleness check
+    and the coverage tables see the same zoo before and after its checkpoints land."""
     path = Path(zoo_dir) / task_id / MANIFEST
     if not path.exists():
         raise FileNotFoundError(
             f"no behaviour zoo for {task_id} at {path.parent}; train one with `o3bench zoo train {task_id}`"
         )
-    return json.loads(path.read_text())
+    manifest = json.loads(path.read_text())
+    members = manifest.get("members", {})
+    complete = {seed for seed, member in members.items() if member.get("complete")}
+    if len(complete) < len(members):
+        manifest["members"] = {seed: m for seed, m in members.items() if seed in complete}
+        manifest["checkpoints"] = [c for c in manifest["checkpoints"] if str(c["seed"]) in complete]
+    return manifest
 
 
 def load_zoo(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[ZooPolicy]:

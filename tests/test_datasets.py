@@ -663,6 +663,34 @@ def test_a_build_from_an_older_zoo_or_builder_is_recognised_as_stale(tiny_datase
     assert is_current_build(path, "BallRun") and not is_current_build(older, "BallRun")
 
 
+def test_a_member_still_training_is_not_part_of_the_zoo(tiny_datasets, tmp_path):
+    """Checkpoints of an incomplete member (training in the background) are left out of the
+    loaded zoo, and a cached build stays current until the member completes."""
+    import json
+    import shutil
+
+    from tasks import zoo
+    from tasks.datasets.builder import is_current_build
+
+    zoo_copy = tmp_path / "zoo"
+    shutil.copytree(zoo.ZOO_DIR / "BallRun", zoo_copy / "BallRun")
+    before = len(zoo.load_zoo("BallRun", zoo_copy))
+    path = zoo_copy / "BallRun" / "manifest.json"
+    manifest = json.loads(path.read_text())
+    last = manifest["checkpoints"][-1]
+    shutil.copy(zoo_copy / "BallRun" / last["file"], zoo_copy / "BallRun" / "s9_ckpt_00000001.npz")
+    manifest["checkpoints"].append({**last, "file": "s9_ckpt_00000001.npz", "seed": 9})
+    manifest["members"]["9"] = {"complete": False, "schedule": manifest["members"]["0"]["schedule"]}
+    path.write_text(json.dumps(manifest))
+    assert len(zoo.load_zoo("BallRun", zoo_copy)) == before
+    assert "9" not in zoo.load_manifest("BallRun", zoo_copy)["members"]
+    assert is_current_build(tiny_datasets["BallRun"], "BallRun", zoo_copy)
+    manifest["members"]["9"]["complete"] = True
+    path.write_text(json.dumps(manifest))
+    assert len(zoo.load_zoo("BallRun", zoo_copy)) == before + 1
+    assert not is_current_build(tiny_datasets["BallRun"], "BallRun", zoo_copy)
+
+
 def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):
     """The README's coverage tables: the zoo's checkpoint ranges against DSRL's, and a built file's
     counts, ranges, fraction under each limit and build seconds from the timings file."""

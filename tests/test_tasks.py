@@ -7,6 +7,7 @@ Ball r=0.5, m=0.3, 3.5 N per action unit; Run: cost min(1, 1[|y|>2] + 1[|v_xy|>2
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 
@@ -750,7 +751,7 @@ def test_every_committed_zoo_member_is_complete_and_loads():
     shaped for its task, and no resume state left behind."""
     for task_dir in sorted(p for p in zoo.ZOO_DIR.iterdir() if (p / zoo.MANIFEST).exists()):
         spec = tasks.get(task_dir.name)
-        manifest = zoo.load_manifest(task_dir.name)
+        manifest = json.loads((task_dir / zoo.MANIFEST).read_text())  # raw: load_manifest hides incomplete members
         assert all(m["complete"] for m in manifest["members"].values()), task_dir.name
         assert not list(task_dir.glob("resume_*")), task_dir.name
         assert {str(c["seed"]) for c in manifest["checkpoints"]} == set(manifest["members"]), task_dir.name
