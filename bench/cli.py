@@ -339,7 +339,8 @@ def cmd_zoo(args) -> int:
     spec = tasks.get(args.task)
     out = Path(args.out) if args.out else zoo.ZOO_DIR
     limits = tuple(args.cost_limits) if args.cost_limits else None
-    manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits)
+    recipe = zoo.parse_recipe(args.recipe or [])
+    manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits, recipe=recipe)
     print(f"zoo {spec.id}: {len(manifest['checkpoints'])} checkpoints in {out / spec.id}")
     return 0
 
@@ -433,6 +434,9 @@ def parser() -> argparse.ArgumentParser:
     zt.add_argument("--steps", type=int, help="PPO steps of this member (default: the task's schedule)")
     zt.add_argument("--cost-limits", type=float, nargs=2, metavar=("START", "END"),
                     help="this member's cost limits instead of DSRL's (e.g. 200 200: a flat, nearly unconstrained member)")
+    zt.add_argument("--recipe", action="append", metavar="KEY=VALUE",
+                    help="override one PPO recipe key for this member (repeatable), e.g. batch_size=256, "
+                    "log_std_init=-1.5, gamma=0.99, hidden=256,256; recorded in the manifest")
     zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     z.set_defaults(func=cmd_zoo)
     return p

@@ -12,10 +12,11 @@ JSON manifest that records each member's schedule and PPO recipe, committed unde
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -64,6 +65,49 @@ class ZooSchedule:
 # How every member trained before session 4 was made (SB3 PPO defaults but for batch and epochs).
 LEGACY_RECIPE = {"gamma": 0.99, "normalize_obs": False, "normalize_reward": False, "n_epochs": 5,
                  "batch_size": 256, "hidden": (64, 64), "log_std_init": 0.0}
+
+
+# Recipe keys a member may override (``--recipe KEY=VALUE``); the step budget and the cost limits
+# have their own options, and the ramp is DSRL's.
+_NOT_RECIPE = {"total_steps", "cost_start", "cost_end", "ramp_start", "ramp_end", "checkpoint_every"}
+
+
+def parse_recipe(items: list[str] | tuple[str, ...]) -> dict:
+    """``["batch_size=256", "log_std_init=-1.5", "hidden=256,256"]`` -> typed recipe overrides for
+    one zoo member, checked against ``ZooSchedule``'s fields (recorded in its manifest schedule)."""
+    types = {f.name: f.type for f in fields(ZooSchedule) if f.name not in _NOT_RECIPE}
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not value.strip():
+            raise ValueError(f"recipe override {item!r} is not KEY=VALUE (e.g. batch_size=256)")
+        if key in _NOT_RECIPE:
+            raise ValueError(f"{key} is not a recipe key: set the budget with --steps and the limits with --cost-limits")
+        if key not in types:
+            close = difflib.get_close_matches(key, list(types), n=1)
+            hint = f"; did you mean {close[0]}?" if close else ""
+            raise ValueError(f"unknown recipe key {key!r}{hint} (keys: {', '.join(sorted(types))})")
+        kind = str(types[key])
+        try:
+            if kind.startswith("tuple"):
+                parsed = tuple(float(v) if "float" in kind else int(v) for v in value.split(","))
+            elif kind == "bool":
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(value)
+                parsed = value.lower() in ("true", "1")
+            elif kind == "int":
+                parsed = int(value)
+            else:
+                parsed = float(value)
+        except ValueError:
+            raise ValueError(f"recipe key {key} takes a {kind}, got {value!r}") from None
+        if isinstance(parsed, float) and not np.isfinite(parsed):
+            raise ValueError(f"recipe key {key} must be finite, got {value!r}")
+        if kind == "int" and parsed <= 0:
+            raise ValueError(f"recipe key {key} must be positive, got {parsed}")
+        out[key] = parsed
+    return out
 
 
 def _dsrl(total_steps: int, cost_start: float, cost_end: float, epoch_start: int, epoch_end: int,
@@ -270,19 +314,23 @@ def load_manifest(task_id: str, zoo_dir: Path = ZOO_DIR) -> dict:
     return manifest
 
 
-def load_zoo(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[ZooPolicy]:
-    manifest = load_manifest(task_id, zoo_dir)
+def load_zoo(task_id: str, zoo_dir: Path = ZOO_DIR, manifest: dict | None = None) -> list[ZooPolicy]:
+    """The zoo's checkpoints as policies; pass the ``manifest`` already read so that the policies
+    and the manifest recorded beside them come from one reading (a member may complete between two)."""
+    manifest = load_manifest(task_id, zoo_dir) if manifest is None else manifest
     base = Path(zoo_dir) / task_id
     return [ZooPolicy.load(base / c["file"], c) for c in manifest["checkpoints"]]
 
 
 def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps: int | None = None,
-              eval_episodes: int = 10, log=print, cost_limits: tuple[float, float] | None = None) -> dict:
+              eval_episodes: int = 10, log=print, cost_limits: tuple[float, float] | None = None,
+              recipe: dict | None = None) -> dict:
     """Train (or resume) one member of a task's zoo; returns the manifest. Resumes from
     ``<out>/<task>/resume_s<seed>.pt``. ``cost_limits`` = (start, end) replaces the task's DSRL
     limits for this member (its ramp stays DSRL's): a flat (C, C) member at the task's largest
     limit trains almost unconstrained and fills the reward-rich, costly corner that a short
-    DSRL schedule leaves empty."""
+    DSRL schedule leaves empty. ``recipe`` (from :func:`parse_recipe`) overrides PPO recipe keys
+    for this member; like the rest of its schedule they are recorded in the manifest."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -300,6 +348,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         if min(cost_limits) < 0 or not all(np.isfinite(cost_limits)):
             raise ValueError(f"cost limits must be finite and non-negative, got {cost_limits}")
         sched = replace(sched, cost_start=float(cost_limits[0]), cost_end=float(cost_limits[1]))
+    if recipe:
+        sched = replace(sched, **recipe)
     torch.set_num_threads(1)
     base = Path(out_dir) / spec.id
     base.mkdir(parents=True, exist_ok=True)
@@ -408,9 +458,11 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     return manifest
 
 
-if __name__ == "__main__":  # python -m tasks.zoo TASK [SEED [STEPS [LIMIT_START LIMIT_END]]]
+if __name__ == "__main__":  # python -m tasks.zoo TASK [SEED [STEPS [LIMIT_START LIMIT_END]]] [KEY=VALUE ...]
     import sys
 
-    train_zoo(sys.argv[1], seed=int(sys.argv[2]) if len(sys.argv) > 2 else 0,
-              total_steps=int(sys.argv[3]) if len(sys.argv) > 3 else None,
-              cost_limits=(float(sys.argv[4]), float(sys.argv[5])) if len(sys.argv) > 5 else None)
+    positional = [a for a in sys.argv[1:] if "=" not in a]
+    train_zoo(positional[0], seed=int(positional[1]) if len(positional) > 1 else 0,
+              total_steps=int(positional[2]) if len(positional) > 2 else None,
+              cost_limits=(float(positional[3]), float(positional[4])) if len(positional) > 4 else None,
+              recipe=parse_recipe([a for a in sys.argv[1:] if "=" in a]))

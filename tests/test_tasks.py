@@ -746,6 +746,37 @@ def test_zoo_member_starts_from_its_recipe_log_std(tmp_path, monkeypatch):
     np.testing.assert_allclose(first.log_std, -2.0, atol=0.1)  # one PPO update moves it little
 
 
+def test_zoo_member_recipe_overrides_from_the_cli(tmp_path):
+    """`o3bench zoo train TASK --recipe KEY=VALUE` trains that member with the overridden PPO
+    recipe (SB3 sees it; the manifest records it) and leaves the task's default recipe alone."""
+    from bench.cli import main
+
+    rc = main(["zoo", "train", "BallRun", "--seed", "4", "--steps", "2048", "--out", str(tmp_path),
+               "--recipe", "log_std_init=-1.5", "--recipe", "hidden=32,16", "--recipe", "normalize_reward=false"])
+    assert rc == 0
+    schedule = json.loads((tmp_path / "BallRun" / zoo.MANIFEST).read_text())["members"]["4"]["schedule"]
+    assert schedule["log_std_init"] == -1.5 and schedule["hidden"] == [32, 16] and schedule["normalize_reward"] is False
+    policy = zoo.load_zoo("BallRun", tmp_path)[0]
+    assert [w.shape[0] for w, _ in policy.layers] == [32, 16, tasks.get("BallRun").act_dim]
+    np.testing.assert_allclose(policy.log_std, -1.5, atol=0.1)
+    assert zoo.SCHEDULES["BallRun"].hidden == (128, 128) and zoo.SCHEDULES["BallRun"].log_std_init == 0.0
+
+
+@pytest.mark.parametrize("item, message", [
+    ("batsh_size=256", "did you mean batch_size"),
+    ("total_steps=5", "--steps"),
+    ("cost_end=5", "--cost-limits"),
+    ("gamma=fast", "takes a float"),
+    ("n_envs=0", "must be positive"),
+    ("normalize_obs=maybe", "takes a bool"),
+    ("log_std_init=nan", "finite"),
+    ("gamma", "KEY=VALUE"),
+])
+def test_zoo_recipe_override_refuses_bad_input(item, message):
+    with pytest.raises(ValueError, match=message):
+        zoo.parse_recipe([item])
+
+
 def test_every_committed_zoo_member_is_complete_and_loads():
     """What is committed under tasks/zoo: finished members only, every checkpoint file present and
     shaped for its task, and no resume state left behind."""

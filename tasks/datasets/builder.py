@@ -129,8 +129,8 @@ def build(task_id: str, profile: str = "quick", seed: int = 0, out: Path | None 
     if profile not in PROFILES:
         raise ValueError(f"unknown dataset profile {profile!r}; choose one of {', '.join(PROFILES)}")
     prof = PROFILES[profile]
-    policies = zoo.load_zoo(spec.id, zoo_dir)
     manifest = zoo.load_manifest(spec.id, zoo_dir)
+    policies = zoo.load_zoo(spec.id, zoo_dir, manifest)
     target = prof.n_traj or spec.dsrl_n_traj or NO_DSRL_FILE_N_TRAJ
     n_rollouts = int(math.ceil(prof.oversample * target))
     env = tasks.make(spec.id)
