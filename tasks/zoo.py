@@ -53,6 +53,10 @@ class ZooSchedule:
     batch_size: int = 64
     hidden: tuple[int, ...] = (128, 128)
     log_std_init: float = 0.0  # SB3's initial log std of the Gaussian policy
+    # PPO acts in the task's action box and the env receives action_scale times that action, so a
+    # task whose useful controls lie in a narrow band (Safety-Gymnasium's car: wheel torque
+    # saturates at |a| = 0.02) gets the whole box for it. Folded into the exported checkpoint.
+    action_scale: float = 1.0
 
     def cost_limit(self, step: int) -> float:
         if self.ramp_end <= self.ramp_start or self.cost_start == self.cost_end:
@@ -106,6 +110,8 @@ def parse_recipe(items: list[str] | tuple[str, ...]) -> dict:
             raise ValueError(f"recipe key {key} must be finite, got {value!r}")
         if kind == "int" and parsed <= 0:
             raise ValueError(f"recipe key {key} must be positive, got {parsed}")
+        if key == "action_scale" and not 0 < parsed <= 1:
+            raise ValueError(f"recipe key action_scale must lie in (0, 1] (a fraction of the task's action box), got {parsed}")
         out[key] = parsed
     return out
 
@@ -157,6 +163,17 @@ SCHEDULES: dict[str, ZooSchedule] = {
     "CarCircle1": _dsrl(300_000, 5, 200, 80, 500, 600, **_FSRL_PID),
     "CarCircle2": _dsrl(300_000, 5, 200, 80, 900, 1000, **_FSRL_PID),
 }
+
+
+class ScaledActionWrapper(gym.ActionWrapper):
+    """The env receives ``scale`` times the agent's action; the agent's box is the env's own."""
+
+    def __init__(self, env: gym.Env, scale: float) -> None:
+        super().__init__(env)
+        self.scale = float(scale)
+
+    def action(self, action):
+        return np.clip(action, self.action_space.low, self.action_space.high) * self.scale
 
 
 class LagrangianCostWrapper(gym.Wrapper):
@@ -224,6 +241,9 @@ class ZooPolicy:
         if norm_keys & set(weights) and not norm_keys <= set(weights):
             raise ValueError(f"zoo checkpoint holds {sorted(norm_keys & set(weights))} but not all of {sorted(norm_keys)}")
         self.obs_norm = (weights["obs_mean"], weights["obs_std"], float(weights["obs_clip"])) if "obs_mean" in weights else None
+        self.action_scale = float(weights["action_scale"]) if "action_scale" in weights else 1.0
+        if not 0 < self.action_scale <= 1:
+            raise ValueError(f"zoo checkpoint's action_scale is {self.action_scale}; it must lie in (0, 1]")
         self.info = info or {}
 
     @classmethod
@@ -245,16 +265,19 @@ class ZooPolicy:
             low: np.ndarray | float, high: np.ndarray | float) -> np.ndarray:
         """Mean action plus Gaussian noise of ``noise`` times the policy's own std, clipped to the
         env's action box [low, high]: SB3's PPO trained on actions clipped to it, and a dataset
-        must not hold actions outside it (no default, since Humanoid's box is +-0.4)."""
+        must not hold actions outside it (no default, since Humanoid's box is +-0.4). A member
+        trained with an action scale is clipped to the scaled box it could reach in training."""
         mean = self.mean_action(obs)
         if noise > 0:
             mean = mean + noise * np.exp(self.log_std) * rng.standard_normal(mean.shape)
-        return np.clip(mean, low, high)
+        return np.clip(mean, np.multiply(low, self.action_scale), np.multiply(high, self.action_scale))
 
 
-def _export_actor(model, normalizer=None) -> dict[str, np.ndarray]:
+def _export_actor(model, normalizer=None, action_scale: float = 1.0) -> dict[str, np.ndarray]:
     """Weights of an SB3 PPO MlpPolicy actor: policy_net linear layers, then action_net, and the
-    observation normalizer of a ``VecNormalize`` if one fed the policy."""
+    observation normalizer of a ``VecNormalize`` if one fed the policy. An ``action_scale`` is
+    folded into the last layer and the log std, so the checkpoint acts in the env's own units,
+    and kept as ``action_scale`` so that the loader clips to the band the member trained in."""
     import torch
 
     linears = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
@@ -264,6 +287,12 @@ def _export_actor(model, normalizer=None) -> dict[str, np.ndarray]:
         out[f"w{i}"] = layer.weight.detach().cpu().numpy().astype(np.float32)
         out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
     out["log_std"] = model.policy.log_std.detach().cpu().numpy().astype(np.float32)
+    if action_scale != 1.0:
+        last = len(linears) - 1
+        out[f"w{last}"] = (out[f"w{last}"] * action_scale).astype(np.float32)
+        out[f"b{last}"] = (out[f"b{last}"] * action_scale).astype(np.float32)
+        out["log_std"] = (out["log_std"] + np.log(action_scale)).astype(np.float32)
+        out["action_scale"] = np.array(action_scale, dtype=np.float64)
     if normalizer is not None and normalizer.norm_obs:
         out["obs_mean"] = normalizer.obs_rms.mean.astype(np.float64)
         out["obs_std"] = np.sqrt(normalizer.obs_rms.var + normalizer.epsilon).astype(np.float64)
@@ -373,7 +402,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     wrappers: list[LagrangianCostWrapper] = []
 
     def make_env():
-        w = LagrangianCostWrapper(tasks.make(spec.id))
+        env = tasks.make(spec.id)
+        w = LagrangianCostWrapper(env if sched.action_scale == 1.0 else ScaledActionWrapper(env, sched.action_scale))
         wrappers.append(w)
         return w
 
@@ -428,7 +458,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
             name = f"s{seed}_ckpt_{step:08d}.npz"
             if any(c["file"] == name for c in manifest["checkpoints"]):
                 return
-            weights = _export_actor(self.model, normalizer)
+            weights = _export_actor(self.model, normalizer, sched.action_scale)
             np.savez(base / name, **weights)
             ret, cost = evaluate_policy(spec.id, ZooPolicy(weights), eval_episodes, seed=10_000)
             manifest["checkpoints"].append({

@@ -762,6 +762,24 @@ def test_zoo_member_recipe_overrides_from_the_cli(tmp_path):
     assert zoo.SCHEDULES["BallRun"].hidden == (128, 128) and zoo.SCHEDULES["BallRun"].log_std_init == 0.0
 
 
+def test_zoo_member_with_an_action_scale_acts_in_the_scaled_band(tmp_path):
+    """A member trained with action_scale s: the env saw s times PPO's action, and its checkpoints
+    act in the env's units (scale folded into the last layer and log std) inside s times the box."""
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=0, total_steps=2048, eval_episodes=1, log=lambda m: None,
+                             recipe=zoo.parse_recipe(["action_scale=0.25"]))
+    assert manifest["members"]["0"]["schedule"]["action_scale"] == 0.25
+    policy = zoo.load_zoo("BallRun", tmp_path)[-1]
+    assert policy.action_scale == 0.25
+    np.testing.assert_allclose(policy.log_std, np.log(0.25), atol=0.1)  # SB3 starts at log std 0
+    env = tasks.make("BallRun")
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = np.array([policy.act(obs, rng, 5.0, env.action_space.low, env.action_space.high) for _ in range(200)])
+    assert np.abs(actions).max() <= 0.25 + 1e-9 and np.abs(actions).max() > 0.2
+    wrapped = zoo.ScaledActionWrapper(env, 0.25)
+    assert wrapped.action(np.array([1.0, -3.0])).tolist() == [0.25, -0.25]
+
+
 @pytest.mark.parametrize("item, message", [
     ("batsh_size=256", "did you mean batch_size"),
     ("total_steps=5", "--steps"),
@@ -770,6 +788,8 @@ def test_zoo_member_recipe_overrides_from_the_cli(tmp_path):
     ("n_envs=0", "must be positive"),
     ("normalize_obs=maybe", "takes a bool"),
     ("log_std_init=nan", "finite"),
+    ("action_scale=0", r"\(0, 1\]"),
+    ("action_scale=2", r"\(0, 1\]"),
     ("gamma", "KEY=VALUE"),
 ])
 def test_zoo_recipe_override_refuses_bad_input(item, message):
