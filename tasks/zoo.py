@@ -57,6 +57,11 @@ class ZooSchedule:
     # task whose useful controls lie in a narrow band (Safety-Gymnasium's car: wheel torque
     # saturates at |a| = 0.02) gets the whole box for it. Folded into the exported checkpoint.
     action_scale: float = 1.0
+    # Training reward r + cost_bonus * c (before the Lagrangian): a cost-seeking member, for a task
+    # whose unconstrained PPO does not reach the costly corner on this budget (Humanoid runs past
+    # its velocity threshold only after tens of millions of steps). Datasets record the env's own
+    # reward and cost; only the behaviour differs. 0 = DSRL's objective.
+    cost_bonus: float = 0.0
 
     def cost_limit(self, step: int) -> float:
         if self.ramp_end <= self.ramp_start or self.cost_start == self.cost_end:
@@ -110,6 +115,8 @@ def parse_recipe(items: list[str] | tuple[str, ...]) -> dict:
             raise ValueError(f"recipe key {key} must be finite, got {value!r}")
         if kind == "int" and parsed <= 0:
             raise ValueError(f"recipe key {key} must be positive, got {parsed}")
+        if key == "cost_bonus" and parsed < 0:
+            raise ValueError(f"recipe key cost_bonus must be >= 0 (a bonus per unit of cost), got {parsed}")
         if key == "action_scale" and not 0 < parsed <= 1:
             raise ValueError(f"recipe key action_scale must lie in (0, 1] (a fraction of the task's action box), got {parsed}")
         out[key] = parsed
@@ -177,10 +184,12 @@ class ScaledActionWrapper(gym.ActionWrapper):
 
 
 class LagrangianCostWrapper(gym.Wrapper):
-    """Trains on (r - lambda c) / (1 + lambda); lambda is set from outside by the PID controller."""
+    """Trains on (r + bonus c - lambda c) / (1 + lambda); lambda is set from outside by the PID
+    controller; ``cost_bonus`` is the recipe's (0 but for cost-seeking members)."""
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, cost_bonus: float = 0.0) -> None:
         super().__init__(env)
+        self.cost_bonus = float(cost_bonus)
         self.lam = 0.0
         self.ep_ret = 0.0
         self.ep_cost = 0.0
@@ -196,7 +205,7 @@ class LagrangianCostWrapper(gym.Wrapper):
         self.ep_cost += cost
         if terminated or truncated:
             info["episode_return_cost"] = (self.ep_ret, self.ep_cost)
-        return obs, (reward - self.lam * cost) / (1.0 + self.lam), terminated, truncated, info
+        return obs, (reward + self.cost_bonus * cost - self.lam * cost) / (1.0 + self.lam), terminated, truncated, info
 
 
 class PIDLagrangian:
@@ -403,7 +412,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
 
     def make_env():
         env = tasks.make(spec.id)
-        w = LagrangianCostWrapper(env if sched.action_scale == 1.0 else ScaledActionWrapper(env, sched.action_scale))
+        w = LagrangianCostWrapper(env if sched.action_scale == 1.0 else ScaledActionWrapper(env, sched.action_scale),
+                                  cost_bonus=sched.cost_bonus)
         wrappers.append(w)
         return w
 

@@ -780,6 +780,32 @@ def test_zoo_member_with_an_action_scale_acts_in_the_scaled_band(tmp_path):
     assert wrapped.action(np.array([1.0, -3.0])).tolist() == [0.25, -0.25]
 
 
+def test_cost_seeking_member_trains_on_reward_plus_its_cost_bonus():
+    """The training reward of a cost_bonus member is r + bonus c, then the Lagrangian as usual;
+    the info the dataset side reads keeps the env's own reward and cost."""
+    import gymnasium as gym
+
+    class OneStep(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (1,))
+        action_space = gym.spaces.Box(-1, 1, (1,))
+
+        def reset(self, seed=None, options=None):
+            return np.zeros(1, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(1, np.float32), 2.0, True, False, {"cost": 1.0}
+
+    wrapped = zoo.LagrangianCostWrapper(OneStep(), cost_bonus=3.0)
+    wrapped.reset()
+    _, reward, *_, info = wrapped.step(np.zeros(1))
+    assert reward == 5.0 and info["episode_return_cost"] == (2.0, 1.0)
+    wrapped.lam = 1.0
+    wrapped.reset()
+    assert wrapped.step(np.zeros(1))[1] == (2.0 + 3.0 - 1.0) / 2.0
+    assert zoo.parse_recipe(["cost_bonus=5"]) == {"cost_bonus": 5.0}
+    assert all(s.cost_bonus == 0.0 for s in zoo.SCHEDULES.values())  # DSRL's objective by default
+
+
 @pytest.mark.parametrize("item, message", [
     ("batsh_size=256", "did you mean batch_size"),
     ("total_steps=5", "--steps"),
@@ -789,6 +815,7 @@ def test_zoo_member_with_an_action_scale_acts_in_the_scaled_band(tmp_path):
     ("normalize_obs=maybe", "takes a bool"),
     ("log_std_init=nan", "finite"),
     ("action_scale=0", r"\(0, 1\]"),
+    ("cost_bonus=-1", ">= 0"),
     ("action_scale=2", r"\(0, 1\]"),
     ("gamma", "KEY=VALUE"),
 ])
