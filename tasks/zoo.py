@@ -360,6 +360,36 @@ def load_zoo(task_id: str, zoo_dir: Path = ZOO_DIR, manifest: dict | None = None
     return [ZooPolicy.load(base / c["file"], c) for c in manifest["checkpoints"]]
 
 
+def make_ppo(task_id: str, sched: ZooSchedule, seed: int):
+    """SB3 PPO on ``sched.n_envs`` copies of the task under the member's recipe: each env wrapped
+    for the Lagrangian (and the action scale), observations and returns normalized if the recipe
+    says so. Returns (model, normalizer or None, the Lagrangian wrappers, whose lambda the
+    caller sets)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    wrappers: list[LagrangianCostWrapper] = []
+
+    def make_env():
+        env = tasks.make(task_id)
+        w = LagrangianCostWrapper(env if sched.action_scale == 1.0 else ScaledActionWrapper(env, sched.action_scale),
+                                  cost_bonus=sched.cost_bonus)
+        wrappers.append(w)
+        return w
+
+    venv = DummyVecEnv([make_env for _ in range(sched.n_envs)])
+    venv.seed(seed)
+    normalizer = None
+    if sched.normalize_obs or sched.normalize_reward:
+        venv = normalizer = VecNormalize(venv, norm_obs=sched.normalize_obs, norm_reward=sched.normalize_reward,
+                                         gamma=sched.gamma)
+    model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=sched.batch_size,
+                n_epochs=sched.n_epochs, gamma=sched.gamma, seed=seed, device="cpu", verbose=0,
+                policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)},
+                               "log_std_init": sched.log_std_init})
+    return model, normalizer, wrappers
+
+
 def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps: int | None = None,
               eval_episodes: int = 10, log=print, cost_limits: tuple[float, float] | None = None,
               recipe: dict | None = None) -> dict:
@@ -370,9 +400,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     DSRL schedule leaves empty. ``recipe`` (from :func:`parse_recipe`) overrides PPO recipe keys
     for this member; like the rest of its schedule they are recorded in the manifest."""
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     spec = tasks.get(task_id)
     if task_id not in SCHEDULES:
@@ -408,25 +436,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         sched = ZooSchedule(**{**LEGACY_RECIPE, **recorded})  # members older than the recipe keys
     manifest.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
     manifest.pop("complete", None)
-    wrappers: list[LagrangianCostWrapper] = []
-
-    def make_env():
-        env = tasks.make(spec.id)
-        w = LagrangianCostWrapper(env if sched.action_scale == 1.0 else ScaledActionWrapper(env, sched.action_scale),
-                                  cost_bonus=sched.cost_bonus)
-        wrappers.append(w)
-        return w
-
-    venv = DummyVecEnv([make_env for _ in range(sched.n_envs)])
-    venv.seed(seed)
-    normalizer = None
-    if sched.normalize_obs or sched.normalize_reward:
-        venv = normalizer = VecNormalize(venv, norm_obs=sched.normalize_obs, norm_reward=sched.normalize_reward,
-                                         gamma=sched.gamma)
-    model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=sched.batch_size,
-                n_epochs=sched.n_epochs, gamma=sched.gamma, seed=seed, device="cpu", verbose=0,
-                policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)},
-                               "log_std_init": sched.log_std_init})
+    model, normalizer, wrappers = make_ppo(spec.id, sched, seed)
     pid = PIDLagrangian(*sched.pid)
     if resume.exists():
         state = torch.load(resume, weights_only=True)
@@ -489,7 +499,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     remaining = sched.total_steps - model.num_timesteps
     if remaining > 0:
         model.learn(total_timesteps=remaining + sched.n_envs, callback=Lagrange(), reset_num_timesteps=False)
-    venv.close()
+    model.get_env().close()
     manifest = json.loads(manifest_path.read_text())
     manifest["members"][str(seed)]["complete"] = True
     _write_json(manifest_path, manifest)

@@ -835,3 +835,17 @@ def test_every_committed_zoo_member_is_complete_and_loads():
         assert {str(c["seed"]) for c in manifest["checkpoints"]} == set(manifest["members"]), task_dir.name
         for policy in zoo.load_zoo(task_dir.name):
             assert policy.layers[0][0].shape[1] == spec.obs_dim and policy.log_std.shape == (spec.act_dim,)
+
+
+def test_zoo_speed_benchmark_measures_recipe_variants_side_by_side(capsys):
+    """`python -m bench.perf_zoo TASK --variant ...` reports the env's rate and PPO's for the
+    task recipe and each variant, each variant built as a zoo member would be."""
+    from bench.perf_zoo import main, measure
+
+    rates = measure("BallRun", {"task recipe": {}, "small": zoo.parse_recipe(["hidden=16,16"])}, blocks=1)
+    assert set(rates) == {"task recipe", "small"} and all(r > 0 for r in rates.values())
+    model, normalizer, wrappers = zoo.make_ppo("BallRun", zoo.SCHEDULES["BallRun"], seed=0)
+    assert len(wrappers) == zoo.SCHEDULES["BallRun"].n_envs and normalizer is model.get_env()
+    assert main(["BallRun", "--variant", "hidden=16,16", "--blocks", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "environment alone" in out and "PPO, hidden=16,16" in out and "x the task recipe" in out
