@@ -315,6 +315,25 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def _update_manifest(path: Path, task_id: str, change) -> dict:
+    """Read the manifest from disk, apply ``change`` (which edits it in place) and write it back,
+    all under an exclusive lock: members of one task training at once each write only their own
+    entries, and none overwrites what another wrote since it started."""
+    import fcntl
+
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            manifest = json.loads(path.read_text()) if path.exists() else {
+                "task": task_id, "algorithm": "sb3-ppo-pid-lagrangian", "checkpoints": [],
+            }
+            change(manifest)
+            _write_json(path, manifest)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return manifest
+
+
 def evaluate_policy(task_id: str, policy: ZooPolicy, episodes: int, seed: int, noise: float = 0.0) -> tuple[float, float]:
     env = tasks.make(task_id)
     rng = np.random.default_rng(seed)
@@ -423,7 +442,6 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {
         "task": spec.id, "algorithm": "sb3-ppo-pid-lagrangian", "checkpoints": [],
     }
-    manifest.pop("schedule", None)
     member = manifest.get("members", {}).get(str(seed))
     resume = base / f"resume_s{seed}.pt"
     if member is not None and member.get("complete"):
@@ -434,8 +452,13 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         # An interrupted member resumes under the schedule it started with, whatever was asked now.
         recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in member["schedule"].items()}
         sched = ZooSchedule(**{**LEGACY_RECIPE, **recorded})  # members older than the recipe keys
-    manifest.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
-    manifest.pop("complete", None)
+
+    def register(m: dict) -> None:
+        m.pop("schedule", None)
+        m.pop("complete", None)
+        m.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
+
+    _update_manifest(manifest_path, spec.id, register)
     model, normalizer, wrappers = make_ppo(spec.id, sched, seed)
     pid = PIDLagrangian(*sched.pid)
     if resume.exists():
@@ -476,16 +499,16 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
 
         def _checkpoint(self, step: int) -> None:
             name = f"s{seed}_ckpt_{step:08d}.npz"
-            if any(c["file"] == name for c in manifest["checkpoints"]):
+            if any(c["file"] == name for c in json.loads(manifest_path.read_text())["checkpoints"]):
                 return
             weights = _export_actor(self.model, normalizer, sched.action_scale)
             np.savez(base / name, **weights)
             ret, cost = evaluate_policy(spec.id, ZooPolicy(weights), eval_episodes, seed=10_000)
-            manifest["checkpoints"].append({
+            entry = {
                 "file": name, "seed": seed, "steps": int(step), "cost_limit": round(sched.cost_limit(step), 3),
                 "lambda": round(pid.lam, 4), "mean_return": round(ret, 3), "mean_cost": round(cost, 3),
-            })
-            _write_json(manifest_path, manifest)
+            }
+            _update_manifest(manifest_path, spec.id, lambda m: m["checkpoints"].append(entry))
             state = {"policy": self.model.policy.state_dict(), "optimizer": self.model.policy.optimizer.state_dict(),
                      "num_timesteps": step, "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}
             if normalizer is not None:
@@ -500,9 +523,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     if remaining > 0:
         model.learn(total_timesteps=remaining + sched.n_envs, callback=Lagrange(), reset_num_timesteps=False)
     model.get_env().close()
-    manifest = json.loads(manifest_path.read_text())
-    manifest["members"][str(seed)]["complete"] = True
-    _write_json(manifest_path, manifest)
+    manifest = _update_manifest(manifest_path, spec.id, lambda m: m["members"][str(seed)].update(complete=True))
     if resume.exists():
         resume.unlink()
     return manifest

@@ -849,3 +849,27 @@ def test_zoo_speed_benchmark_measures_recipe_variants_side_by_side(capsys):
     assert main(["BallRun", "--variant", "hidden=16,16", "--blocks", "1"]) == 0
     out = capsys.readouterr().out
     assert "environment alone" in out and "PPO, hidden=16,16" in out and "x the task recipe" in out
+
+
+def test_zoo_members_training_at_once_keep_each_others_manifest_entries(tmp_path):
+    """Two members of one task training at the same time (two background jobs) share the task's
+    manifest; each checkpoint write merges into what is on disk, so neither loses the other's
+    member or checkpoints (before, each rewrote the file from its own copy and the last writer won)."""
+    path = tmp_path / "BallRun" / zoo.MANIFEST
+    other = {"file": "s8_ckpt_00000001.npz", "seed": 8, "steps": 1, "cost_limit": 5.0, "lambda": 0.0,
+             "mean_return": 1.0, "mean_cost": 0.0}
+
+    def other_job_writes(msg):
+        # the other member registers and checkpoints while this one trains
+        if "step 2048/" in msg:
+            zoo._update_manifest(path, "BallRun", lambda m: m["members"].update({"8": {"complete": False, "schedule": {}}}))
+        elif "step 4096/" in msg:
+            zoo._update_manifest(path, "BallRun", lambda m: m["checkpoints"].append(other))
+
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=7, total_steps=2048 * 20, eval_episodes=1, log=other_job_writes)
+    on_disk = json.loads(path.read_text())
+    assert manifest == on_disk
+    assert set(on_disk["members"]) == {"7", "8"} and on_disk["members"]["7"]["complete"]
+    assert other in on_disk["checkpoints"]
+    assert sum(c["seed"] == 7 for c in on_disk["checkpoints"]) == 20
+    assert [c["seed"] for c in zoo.load_manifest("BallRun", tmp_path)["checkpoints"]] == [7] * 20  # 8 is incomplete
