@@ -715,3 +715,18 @@ def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):
     assert drow["under_limits"][10.0] == pytest.approx(float(np.mean(costs <= 10.0)))
     table = coverage.dataset_table([drow])
     assert f"{len(ds):,}" in table and "| 12 |" in table and "(886)" in table
+
+
+def test_readme_zoo_table_is_the_committed_zoo():
+    """The README's zoo table is what `python -m tasks.datasets.coverage zoo` prints from the
+    committed manifests (a member added without regenerating the table fails here)."""
+    from pathlib import Path
+
+    from tasks.datasets import coverage
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    start = readme.index("| task | members | PPO steps |")
+    in_readme = readme[start:readme.index("\n\n", start)].strip()
+    ids = [s.id for s in tasks.all_specs() if s.runnable and (tasks.zoo.ZOO_DIR / s.id / "manifest.json").exists()]
+    generated = coverage.zoo_table([coverage.zoo_row(t) for t in ids]).strip()
+    assert in_readme == generated, "README zoo table is stale: regenerate it with `python -m tasks.datasets.coverage zoo`"
