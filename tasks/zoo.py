@@ -315,6 +315,13 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def _read_manifest(path: Path, task_id: str) -> dict:
+    """The manifest as stored, every member included; an empty one for a task without a zoo yet."""
+    return json.loads(path.read_text()) if path.exists() else {
+        "task": task_id, "algorithm": "sb3-ppo-pid-lagrangian", "checkpoints": [],
+    }
+
+
 def _update_manifest(path: Path, task_id: str, change) -> dict:
     """Read the manifest from disk, apply ``change`` (which edits it in place) and write it back,
     all under an exclusive lock: members of one task training at once each write only their own
@@ -324,9 +331,7 @@ def _update_manifest(path: Path, task_id: str, change) -> dict:
     with open(path.with_name(path.name + ".lock"), "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
-            manifest = json.loads(path.read_text()) if path.exists() else {
-                "task": task_id, "algorithm": "sb3-ppo-pid-lagrangian", "checkpoints": [],
-            }
+            manifest = _read_manifest(path, task_id)
             change(manifest)
             _write_json(path, manifest)
         finally:
@@ -439,10 +444,10 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     base = Path(out_dir) / spec.id
     base.mkdir(parents=True, exist_ok=True)
     manifest_path = base / MANIFEST
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {
-        "task": spec.id, "algorithm": "sb3-ppo-pid-lagrangian", "checkpoints": [],
-    }
+    manifest = _read_manifest(manifest_path, spec.id)
     member = manifest.get("members", {}).get(str(seed))
+    # Only this member writes its own checkpoints, so what it finds now is all it has recorded.
+    saved_checkpoints = {c["file"] for c in manifest["checkpoints"] if c["seed"] == seed}
     resume = base / f"resume_s{seed}.pt"
     if member is not None and member.get("complete"):
         free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in manifest["members"])
@@ -499,7 +504,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
 
         def _checkpoint(self, step: int) -> None:
             name = f"s{seed}_ckpt_{step:08d}.npz"
-            if any(c["file"] == name for c in json.loads(manifest_path.read_text())["checkpoints"]):
+            if name in saved_checkpoints:
                 return
             weights = _export_actor(self.model, normalizer, sched.action_scale)
             np.savez(base / name, **weights)
@@ -509,6 +514,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 "lambda": round(pid.lam, 4), "mean_return": round(ret, 3), "mean_cost": round(cost, 3),
             }
             _update_manifest(manifest_path, spec.id, lambda m: m["checkpoints"].append(entry))
+            saved_checkpoints.add(name)
             state = {"policy": self.model.policy.state_dict(), "optimizer": self.model.policy.optimizer.state_dict(),
                      "num_timesteps": step, "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}
             if normalizer is not None:

@@ -727,6 +727,5 @@ def test_readme_zoo_table_is_the_committed_zoo():
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     start = readme.index("| task | members | PPO steps |")
     in_readme = readme[start:readme.index("\n\n", start)].strip()
-    ids = [s.id for s in tasks.all_specs() if s.runnable and (tasks.zoo.ZOO_DIR / s.id / "manifest.json").exists()]
-    generated = coverage.zoo_table([coverage.zoo_row(t) for t in ids]).strip()
+    generated = coverage.committed_zoo_table().strip()
     assert in_readme == generated, "README zoo table is stale: regenerate it with `python -m tasks.datasets.coverage zoo`"

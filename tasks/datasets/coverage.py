@@ -114,6 +114,12 @@ def read_timings(path: Path | None) -> dict[str, tuple[float, bool]]:
     return out
 
 
+def committed_zoo_table() -> str:
+    """The zoo table of every runnable task with a committed zoo (the README's)."""
+    ids = [s.id for s in tasks.all_specs() if s.runnable and (zoo.ZOO_DIR / s.id / zoo.MANIFEST).exists()]
+    return zoo_table([zoo_row(t) for t in ids])
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m tasks.datasets.coverage", description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=("zoo", "datasets"))
@@ -124,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     ids = [s.id for s in tasks.all_specs() if s.runnable]
     if args.what == "zoo":
-        print(zoo_table([zoo_row(t) for t in ids if (zoo.ZOO_DIR / t / "manifest.json").exists()]))
+        print(committed_zoo_table())
         return
     timings = read_timings(args.timings)
     rows = []
