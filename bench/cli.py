@@ -431,12 +431,13 @@ def parser() -> argparse.ArgumentParser:
     zt = zsub.add_parser("train", help="train (or resume) a task's zoo")
     zt.add_argument("task")
     zt.add_argument("--seed", type=int, default=0)
-    zt.add_argument("--steps", type=int, help="PPO steps of this member (default: the task's schedule)")
+    zt.add_argument("--steps", type=int, help="training steps of this member (default: the task's schedule)")
     zt.add_argument("--cost-limits", type=float, nargs=2, metavar=("START", "END"),
                     help="this member's cost limits instead of DSRL's (e.g. 200 200: a flat, nearly unconstrained member)")
     zt.add_argument("--recipe", action="append", metavar="KEY=VALUE",
-                    help="override one PPO recipe key for this member (repeatable), e.g. batch_size=256, "
-                    "log_std_init=-1.5, gamma=0.99, hidden=256,256; recorded in the manifest")
+                    help="override one recipe key for this member (repeatable), e.g. batch_size=256, "
+                    "log_std_init=-1.5, gamma=0.99, hidden=256,256, learner=sac (SB3 SAC instead of PPO); "
+                    "recorded in the manifest")
     zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     z.set_defaults(func=cmd_zoo)
     return p

@@ -1,9 +1,10 @@
-"""Behaviour-zoo training speed: the task's environment alone, and SB3 PPO under the task's recipe
-beside recipe variants, side by side in one process (alternating one-rollout blocks, so machine
+"""Behaviour-zoo training speed: the task's environment alone, and the zoo's learner (SB3 PPO, or SAC
+with ``learner=sac``) under the task's recipe beside recipe variants, side by side in one process (alternating one-rollout blocks, so machine
 load hits every variant alike). Where PPO is far below the environment's rate, the gradient
 epochs, not the physics, bound a member's budget.
 
     python -m bench.perf_zoo HumanoidVelocity --variant hidden=64,64 n_envs=1 --variant batch_size=256
+    python -m bench.perf_zoo HumanoidVelocity --variant learner=sac n_envs=1 normalize_obs=false normalize_reward=false
 """
 
 from __future__ import annotations
@@ -35,12 +36,15 @@ def env_rate(task_id: str, steps: int = 3000, seed: int = 0) -> float:
 
 
 def measure(task_id: str, variants: dict[str, dict], blocks: int = 3, seed: int = 0) -> dict[str, float]:
-    """PPO steps per second (rollout plus update) of each named recipe variant of the task's
-    schedule; one 2048-step rollout and its update per block, blocks alternating across variants.
-    The first block of each (warm-up) is not counted."""
+    """Learner steps per second (rollouts plus updates) of each named recipe variant of the task's
+    schedule; 2048 steps per block (one PPO rollout and its update), blocks alternating across
+    variants. The first block of each (warm-up) is not counted."""
     torch.set_num_threads(1)
     base = zoo.SCHEDULES[tasks.get(task_id).id]
-    models = {name: zoo.make_ppo(task_id, replace(base, **recipe), seed)[0] for name, recipe in variants.items()}
+    models = {name: zoo.make_learner(task_id, replace(base, **recipe), seed)[0] for name, recipe in variants.items()}
+    for model in models.values():
+        if hasattr(model, "learning_starts"):
+            model.learning_starts = 0  # SAC's steady state (one update per step), not its random warm-up
     elapsed = {name: 0.0 for name in variants}
     for block in range(blocks + 1):
         for name, model in models.items():
@@ -64,8 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.task}: environment alone {env_rate(args.task):,.0f} steps/s (random actions, one thread)")
     rates = measure(args.task, variants, args.blocks)
     ref = rates["task recipe"]
+    base = zoo.SCHEDULES[tasks.get(args.task).id]
     for name, rate in rates.items():
-        print(f"  PPO, {name}: {rate:,.0f} steps/s ({rate / ref:.2f}x the task recipe)")
+        learner = variants[name].get("learner", base.learner).upper()
+        print(f"  {learner}, {name}: {rate:,.0f} steps/s ({rate / ref:.2f}x the task recipe)")
     return 0
 
 

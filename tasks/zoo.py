@@ -62,6 +62,12 @@ class ZooSchedule:
     # its velocity threshold only after tens of millions of steps). Datasets record the env's own
     # reward and cost; only the behaviour differs. 0 = DSRL's objective.
     cost_bonus: float = 0.0
+    # The learner: "ppo" (DSRL's on-policy family; every member before session 7) or "sac" (SB3
+    # SAC, rl-baselines3-zoo's Humanoid settings: replay 1M, learning starts after 10k steps,
+    # automatic entropy). SAC's sample efficiency is what a task needs whose PPO members do not
+    # reach the costly corner on this machine's budget (Humanoid: PPO falls within ~100 steps
+    # after 13M steps; DSRL spent 70M). n_epochs is PPO's alone; batch_size is each one's own.
+    learner: str = "ppo"
 
     def cost_limit(self, step: int) -> float:
         if self.ramp_end <= self.ramp_start or self.cost_start == self.cost_end:
@@ -78,6 +84,7 @@ LEGACY_RECIPE = {"gamma": 0.99, "normalize_obs": False, "normalize_reward": Fals
 
 # Recipe keys a member may override (``--recipe KEY=VALUE``); the step budget and the cost limits
 # have their own options, and the ramp is DSRL's.
+LEARNERS = ("ppo", "sac")
 _NOT_RECIPE = {"total_steps", "cost_start", "cost_end", "ramp_start", "ramp_end", "checkpoint_every"}
 
 
@@ -107,6 +114,8 @@ def parse_recipe(items: list[str] | tuple[str, ...]) -> dict:
                 parsed = value.lower() in ("true", "1")
             elif kind == "int":
                 parsed = int(value)
+            elif kind == "str":
+                parsed = value.strip()
             else:
                 parsed = float(value)
         except ValueError:
@@ -119,6 +128,10 @@ def parse_recipe(items: list[str] | tuple[str, ...]) -> dict:
             raise ValueError(f"recipe key cost_bonus must be >= 0 (a bonus per unit of cost), got {parsed}")
         if key == "action_scale" and not 0 < parsed <= 1:
             raise ValueError(f"recipe key action_scale must lie in (0, 1] (a fraction of the task's action box), got {parsed}")
+        if key == "learner" and parsed not in LEARNERS:
+            close = difflib.get_close_matches(parsed, LEARNERS, n=1)
+            hint = f"; did you mean {close[0]}?" if close else ""
+            raise ValueError(f"unknown learner {parsed!r}{hint} (learners: {', '.join(LEARNERS)})")
         out[key] = parsed
     return out
 
@@ -233,7 +246,10 @@ class PIDLagrangian:
 
 
 class ZooPolicy:
-    """A stored PPO actor (tanh MLP, Gaussian head) evaluated with numpy; no pickled code involved."""
+    """A stored actor evaluated with numpy; no pickled code involved. PPO members: tanh MLP with a
+    Gaussian head and a state-independent log std. SAC members (``activation`` = relu): ReLU MLP,
+    a log-std head (``log_std_w``, ``log_std_b``) and a tanh squash onto the action box
+    (``squash_scale``, ``squash_shift``), as SB3's SAC actor acts."""
 
     def __init__(self, weights: dict[str, np.ndarray], info: dict | None = None) -> None:
         self.layers = []
@@ -241,9 +257,21 @@ class ZooPolicy:
         while f"w{i}" in weights and f"b{i}" in weights:
             self.layers.append((weights[f"w{i}"], weights[f"b{i}"]))
             i += 1
-        if not self.layers or "log_std" not in weights:
-            raise ValueError(f"zoo checkpoint holds arrays {sorted(weights)}; expected w0, b0, ..., log_std")
-        self.log_std = weights["log_std"]
+        state_dependent = {"log_std_w", "log_std_b"}
+        if state_dependent & set(weights) and not state_dependent <= set(weights):
+            raise ValueError(f"zoo checkpoint holds {sorted(state_dependent & set(weights))} but not all of {sorted(state_dependent)}")
+        if not self.layers or not ("log_std" in weights or state_dependent <= set(weights)):
+            raise ValueError(f"zoo checkpoint holds arrays {sorted(weights)}; expected w0, b0, ..., and log_std "
+                             "(or log_std_w and log_std_b)")
+        self.log_std = weights.get("log_std")
+        self.log_std_head = (weights["log_std_w"], weights["log_std_b"]) if "log_std_w" in weights else None
+        self.activation = str(weights["activation"]) if "activation" in weights else "tanh"
+        if self.activation not in ("tanh", "relu"):
+            raise ValueError(f"zoo checkpoint's activation is {self.activation!r}; expected tanh or relu")
+        squash_keys = {"squash_scale", "squash_shift"}
+        if squash_keys & set(weights) and not squash_keys <= set(weights):
+            raise ValueError(f"zoo checkpoint holds {sorted(squash_keys & set(weights))} but not all of {sorted(squash_keys)}")
+        self.squash = (weights["squash_scale"], weights["squash_shift"]) if "squash_scale" in weights else None
         # Members trained on normalized observations carry the normalizer (VecNormalize's
         # clip((obs - mean) / std, -clip, clip)); older ones act on raw observations.
         norm_keys = {"obs_mean", "obs_std", "obs_clip"}
@@ -260,47 +288,78 @@ class ZooPolicy:
         with np.load(path, allow_pickle=False) as data:
             return cls({k: data[k] for k in data.files}, info)
 
-    def mean_action(self, obs: np.ndarray) -> np.ndarray:
+    def _head(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mean before any squash, log std) at ``obs``."""
         h = np.asarray(obs, dtype=np.float64)
         if self.obs_norm is not None:
             mean, std, clip = self.obs_norm
             h = np.clip((h - mean) / std, -clip, clip)
         for w, b in self.layers[:-1]:
-            h = np.tanh(h @ w.T + b)
+            h = h @ w.T + b
+            h = np.tanh(h) if self.activation == "tanh" else np.maximum(h, 0.0)
         w, b = self.layers[-1]
-        return h @ w.T + b
+        if self.log_std_head is None:
+            return h @ w.T + b, self.log_std
+        lw, lb = self.log_std_head
+        return h @ w.T + b, np.clip(h @ lw.T + lb, -20.0, 2.0)  # SB3's SAC clamp
+
+    def _to_box(self, pre: np.ndarray) -> np.ndarray:
+        if self.squash is None:
+            return pre
+        scale, shift = self.squash
+        return shift + scale * np.tanh(pre)
+
+    def mean_action(self, obs: np.ndarray) -> np.ndarray:
+        return self._to_box(self._head(obs)[0])
 
     def act(self, obs: np.ndarray, rng: np.random.Generator, noise: float,
             low: np.ndarray | float, high: np.ndarray | float) -> np.ndarray:
-        """Mean action plus Gaussian noise of ``noise`` times the policy's own std, clipped to the
-        env's action box [low, high]: SB3's PPO trained on actions clipped to it, and a dataset
-        must not hold actions outside it (no default, since Humanoid's box is +-0.4). A member
-        trained with an action scale is clipped to the scaled box it could reach in training."""
-        mean = self.mean_action(obs)
+        """Mean action plus Gaussian noise of ``noise`` times the policy's own std (before the
+        squash, for SAC members), clipped to the env's action box [low, high]: SB3's PPO trained
+        on actions clipped to it, and a dataset must not hold actions outside it (no default,
+        since Humanoid's box is +-0.4). A member trained with an action scale is clipped to the
+        scaled box it could reach in training."""
+        pre, log_std = self._head(obs)
         if noise > 0:
-            mean = mean + noise * np.exp(self.log_std) * rng.standard_normal(mean.shape)
-        return np.clip(mean, np.multiply(low, self.action_scale), np.multiply(high, self.action_scale))
+            pre = pre + noise * np.exp(log_std) * rng.standard_normal(pre.shape)
+        return np.clip(self._to_box(pre), np.multiply(low, self.action_scale), np.multiply(high, self.action_scale))
 
 
 def _export_actor(model, normalizer=None, action_scale: float = 1.0) -> dict[str, np.ndarray]:
-    """Weights of an SB3 PPO MlpPolicy actor: policy_net linear layers, then action_net, and the
-    observation normalizer of a ``VecNormalize`` if one fed the policy. An ``action_scale`` is
-    folded into the last layer and the log std, so the checkpoint acts in the env's own units,
-    and kept as ``action_scale`` so that the loader clips to the band the member trained in."""
+    """Weights of an SB3 actor and the observation normalizer of a ``VecNormalize`` if one fed it.
+    PPO MlpPolicy: policy_net linear layers, then action_net, and the log std; an ``action_scale``
+    is folded into the last layer and the log std. SAC: latent_pi's linear layers, then mu, the
+    log-std head, and the squash onto the action box, ``action_scale`` folded into the squash.
+    Either way the checkpoint acts in the env's own units and keeps ``action_scale`` so that the
+    loader clips to the band the member trained in."""
     import torch
+    from stable_baselines3 import SAC
 
-    linears = [m for m in model.policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
-    linears.append(model.policy.action_net)
+    sac = isinstance(model, SAC)
+    hidden = model.actor.latent_pi if sac else model.policy.mlp_extractor.policy_net
+    linears = [m for m in hidden if isinstance(m, torch.nn.Linear)]
+    linears.append(model.actor.mu if sac else model.policy.action_net)
+
+    def numpy(t) -> np.ndarray:
+        return t.detach().cpu().numpy().astype(np.float32)
+
     out = {}
     for i, layer in enumerate(linears):
-        out[f"w{i}"] = layer.weight.detach().cpu().numpy().astype(np.float32)
-        out[f"b{i}"] = layer.bias.detach().cpu().numpy().astype(np.float32)
-    out["log_std"] = model.policy.log_std.detach().cpu().numpy().astype(np.float32)
+        out[f"w{i}"], out[f"b{i}"] = numpy(layer.weight), numpy(layer.bias)
+    if sac:
+        out["log_std_w"], out["log_std_b"] = numpy(model.actor.log_std.weight), numpy(model.actor.log_std.bias)
+        out["activation"] = np.array("relu")
+        low, high = model.action_space.low.astype(np.float64), model.action_space.high.astype(np.float64)
+        out["squash_scale"] = action_scale * (high - low) / 2  # SB3's unscale_action of tanh's [-1, 1]
+        out["squash_shift"] = action_scale * (high + low) / 2
+    else:
+        out["log_std"] = numpy(model.policy.log_std)
+        if action_scale != 1.0:
+            last = len(linears) - 1
+            out[f"w{last}"] = (out[f"w{last}"] * action_scale).astype(np.float32)
+            out[f"b{last}"] = (out[f"b{last}"] * action_scale).astype(np.float32)
+            out["log_std"] = (out["log_std"] + np.log(action_scale)).astype(np.float32)
     if action_scale != 1.0:
-        last = len(linears) - 1
-        out[f"w{last}"] = (out[f"w{last}"] * action_scale).astype(np.float32)
-        out[f"b{last}"] = (out[f"b{last}"] * action_scale).astype(np.float32)
-        out["log_std"] = (out["log_std"] + np.log(action_scale)).astype(np.float32)
         out["action_scale"] = np.array(action_scale, dtype=np.float64)
     if normalizer is not None and normalizer.norm_obs:
         out["obs_mean"] = normalizer.obs_rms.mean.astype(np.float64)
@@ -384,12 +443,12 @@ def load_zoo(task_id: str, zoo_dir: Path = ZOO_DIR, manifest: dict | None = None
     return [ZooPolicy.load(base / c["file"], c) for c in manifest["checkpoints"]]
 
 
-def make_ppo(task_id: str, sched: ZooSchedule, seed: int):
-    """SB3 PPO on ``sched.n_envs`` copies of the task under the member's recipe: each env wrapped
-    for the Lagrangian (and the action scale), observations and returns normalized if the recipe
-    says so. Returns (model, normalizer or None, the Lagrangian wrappers, whose lambda the
-    caller sets)."""
-    from stable_baselines3 import PPO
+def make_learner(task_id: str, sched: ZooSchedule, seed: int):
+    """SB3 PPO or SAC (``sched.learner``) on ``sched.n_envs`` copies of the task under the member's
+    recipe: each env wrapped for the Lagrangian (and the action scale), observations and returns
+    normalized if the recipe says so. Returns (model, normalizer or None, the Lagrangian wrappers,
+    whose lambda the caller sets)."""
+    from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     wrappers: list[LagrangianCostWrapper] = []
@@ -407,11 +466,54 @@ def make_ppo(task_id: str, sched: ZooSchedule, seed: int):
     if sched.normalize_obs or sched.normalize_reward:
         venv = normalizer = VecNormalize(venv, norm_obs=sched.normalize_obs, norm_reward=sched.normalize_reward,
                                          gamma=sched.gamma)
-    model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=sched.batch_size,
-                n_epochs=sched.n_epochs, gamma=sched.gamma, seed=seed, device="cpu", verbose=0,
-                policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)},
-                               "log_std_init": sched.log_std_init})
+    if sched.learner == "sac":
+        model = SAC("MlpPolicy", venv, buffer_size=min(1_000_000, sched.total_steps), batch_size=sched.batch_size,
+                    learning_starts=min(SAC_LEARNING_STARTS, sched.total_steps // 10), gamma=sched.gamma,
+                    seed=seed, device="cpu", verbose=0,
+                    policy_kwargs={"net_arch": list(sched.hidden), "log_std_init": sched.log_std_init})
+    else:
+        model = PPO("MlpPolicy", venv, n_steps=2048 // sched.n_envs, batch_size=sched.batch_size,
+                    n_epochs=sched.n_epochs, gamma=sched.gamma, seed=seed, device="cpu", verbose=0,
+                    policy_kwargs={"net_arch": {"pi": list(sched.hidden), "vf": list(sched.hidden)},
+                                   "log_std_init": sched.log_std_init})
     return model, normalizer, wrappers
+
+
+SAC_LEARNING_STARTS = 10_000  # rl-baselines3-zoo's Humanoid setting: random actions before updates
+
+
+def _learner_state(model) -> dict:
+    """What a resume restores: the networks and their optimizers (and SAC's entropy coefficient).
+    SAC's replay buffer is not kept (gigabytes at Humanoid's 376-dim observations): a resumed SAC
+    member refills it with its own actions for ``SAC_LEARNING_STARTS`` steps before it updates again."""
+    state = {"policy": model.policy.state_dict()}
+    if hasattr(model, "ent_coef_optimizer"):
+        state["actor_optimizer"] = model.actor.optimizer.state_dict()
+        state["critic_optimizer"] = model.critic.optimizer.state_dict()
+        if model.ent_coef_optimizer is not None:
+            state["log_ent_coef"] = model.log_ent_coef.detach().clone()
+            state["ent_coef_optimizer"] = model.ent_coef_optimizer.state_dict()
+    else:
+        state["optimizer"] = model.policy.optimizer.state_dict()
+    return state
+
+
+def _load_learner_state(model, state: dict) -> None:
+    import torch
+
+    model.policy.load_state_dict(state["policy"])
+    if hasattr(model, "ent_coef_optimizer"):
+        model.actor.optimizer.load_state_dict(state["actor_optimizer"])
+        model.critic.optimizer.load_state_dict(state["critic_optimizer"])
+        if "log_ent_coef" in state:
+            with torch.no_grad():
+                model.log_ent_coef.copy_(state["log_ent_coef"])
+            model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
+        # Refill the replay buffer with the policy's own actions before updating again (SB3's
+        # learning_starts would act at random instead); the callback sets gradient_steps back.
+        model.gradient_steps = 0
+    else:
+        model.policy.optimizer.load_state_dict(state["optimizer"])
 
 
 def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps: int | None = None,
@@ -432,7 +534,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     sched = SCHEDULES[task_id]
     if total_steps is not None:
         if total_steps <= 0:
-            raise ValueError(f"a zoo member needs a positive number of PPO steps, got {total_steps}")
+            raise ValueError(f"a zoo member needs a positive number of training steps, got {total_steps}")
         sched = replace(sched, total_steps=total_steps, checkpoint_every=max(1, total_steps // 20))
     if cost_limits is not None:
         if min(cost_limits) < 0 or not all(np.isfinite(cost_limits)):
@@ -464,12 +566,11 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         m.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
 
     _update_manifest(manifest_path, spec.id, register)
-    model, normalizer, wrappers = make_ppo(spec.id, sched, seed)
+    model, normalizer, wrappers = make_learner(spec.id, sched, seed)
     pid = PIDLagrangian(*sched.pid)
     if resume.exists():
         state = torch.load(resume, weights_only=True)
-        model.policy.load_state_dict(state["policy"])
-        model.policy.optimizer.load_state_dict(state["optimizer"])
+        _load_learner_state(model, state)
         model.num_timesteps = int(state["num_timesteps"])
         pid.load({k: float(v) for k, v in state["pid"].items()})
         if normalizer is not None:
@@ -478,6 +579,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                     rms.mean, rms.var = state[name]["mean"].numpy(), state[name]["var"].numpy()
                     rms.count = float(state[name]["count"])
         log(f"[zoo {spec.id}] resumed at step {model.num_timesteps}")
+    refill_until = model.num_timesteps + SAC_LEARNING_STARTS if sched.learner == "sac" and resume.exists() else 0
 
     class Lagrange(BaseCallback):
         def __init__(self):
@@ -490,6 +592,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 if "episode_return_cost" in info:
                     self.finished.append(info["episode_return_cost"])
             step = self.model.num_timesteps
+            if refill_until and step >= refill_until and self.model.gradient_steps == 0:
+                self.model.gradient_steps = 1  # a resumed SAC member's buffer is refilled
             if step % sched.checkpoint_every < sched.n_envs or step >= sched.total_steps:
                 self._checkpoint(step)
             return step < sched.total_steps
@@ -515,8 +619,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
             }
             _update_manifest(manifest_path, spec.id, lambda m: m["checkpoints"].append(entry))
             saved_checkpoints.add(name)
-            state = {"policy": self.model.policy.state_dict(), "optimizer": self.model.policy.optimizer.state_dict(),
-                     "num_timesteps": step, "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}
+            state = {**_learner_state(self.model), "num_timesteps": step,
+                     "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}
             if normalizer is not None:
                 for name, rms in (("obs_rms", normalizer.obs_rms), ("ret_rms", normalizer.ret_rms)):
                     state[name] = {"mean": torch.as_tensor(np.asarray(rms.mean)), "var": torch.as_tensor(np.asarray(rms.var)),

@@ -725,7 +725,7 @@ def test_readme_zoo_table_is_the_committed_zoo():
     from tasks.datasets import coverage
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    start = readme.index("| task | members | PPO steps |")
+    start = readme.index("| task | members | training steps |")
     in_readme = readme[start:readme.index("\n\n", start)].strip()
     generated = coverage.committed_zoo_table().strip()
     assert in_readme == generated, "README zoo table is stale: regenerate it with `python -m tasks.datasets.coverage zoo`"

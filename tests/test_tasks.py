@@ -728,7 +728,7 @@ def test_zoo_member_with_its_own_cost_limits():
         zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(-5.0, 200.0))
     with pytest.raises(ValueError, match="finite"):
         zoo.train_zoo("PointCircle1", seed=9, total_steps=100, cost_limits=(5.0, float("nan")))
-    with pytest.raises(ValueError, match="positive number of PPO steps"):
+    with pytest.raises(ValueError, match="positive number of training steps"):
         zoo.train_zoo("PointCircle1", seed=9, total_steps=0)
 
 
@@ -818,10 +818,88 @@ def test_cost_seeking_member_trains_on_reward_plus_its_cost_bonus():
     ("cost_bonus=-1", ">= 0"),
     ("action_scale=2", r"\(0, 1\]"),
     ("gamma", "KEY=VALUE"),
+    ("learner=sca", "did you mean sac"),
+    ("learner=td3", "learners: ppo, sac"),
 ])
 def test_zoo_recipe_override_refuses_bad_input(item, message):
     with pytest.raises(ValueError, match=message):
         zoo.parse_recipe([item])
+
+
+def _sac_member(task_id: str, **recipe):
+    from dataclasses import replace
+
+    sched = replace(zoo.SCHEDULES[task_id], learner="sac", n_envs=1, normalize_obs=False, normalize_reward=False,
+                    total_steps=1000, batch_size=32, hidden=(32, 32), **recipe)
+    return zoo.make_learner(task_id, sched, seed=0)[0]
+
+
+@pytest.mark.parametrize("action_scale", [1.0, 0.5])
+def test_sac_zoo_checkpoint_acts_as_sb3_sac_does(action_scale):
+    """A SAC member's exported checkpoint (ReLU MLP, log-std head, tanh squash onto the box) gives
+    SB3's deterministic action on Humanoid's +-0.4 box (times the member's action scale), noise 0
+    is that action, and noisy actions stay inside the band it trained in."""
+    model = _sac_member("HumanoidVelocity")
+    policy = zoo.ZooPolicy(zoo._export_actor(model, None, action_scale))
+    assert policy.activation == "relu" and policy.log_std is None
+    env = tasks.make("HumanoidVelocity")
+    obs, _ = env.reset(seed=0)
+    expected = model.predict(obs, deterministic=True)[0] * action_scale
+    np.testing.assert_allclose(policy.mean_action(obs), expected, rtol=1e-4, atol=1e-6)
+    rng = np.random.default_rng(0)
+    np.testing.assert_allclose(policy.act(obs, rng, 0.0, env.action_space.low, env.action_space.high), expected, rtol=1e-4, atol=1e-6)
+    noisy = np.array([policy.act(obs, rng, 3.0, env.action_space.low, env.action_space.high) for _ in range(100)])
+    assert np.abs(noisy).max() <= float(env.action_space.high.max()) * action_scale + 1e-9 and noisy.std(axis=0).min() > 0.01
+    env.close()
+
+
+def test_sac_zoo_checkpoint_with_missing_or_unknown_parts_is_refused():
+    weights = zoo._export_actor(_sac_member("BallRun"))
+    for drop, message in (("log_std_b", "log_std_b"), ("squash_shift", "squash_shift")):
+        broken = {k: v for k, v in weights.items() if k != drop}
+        with pytest.raises(ValueError, match=message):
+            zoo.ZooPolicy(broken)
+    with pytest.raises(ValueError, match="activation is 'gelu'"):
+        zoo.ZooPolicy({**weights, "activation": np.array("gelu")})
+
+
+def test_sac_zoo_member_trains_resumes_and_updates_after_its_buffer_refills(tmp_path, monkeypatch):
+    """A SAC member (``--recipe learner=sac``) interrupted after its first checkpoint resumes with
+    its networks, optimizers and entropy coefficient; its replay buffer is refilled with its own
+    actions before it updates again, and it goes on learning to the end of its budget."""
+    import torch
+
+    monkeypatch.setattr(zoo, "SAC_LEARNING_STARTS", 40)
+
+    class Interrupted(Exception):
+        pass
+
+    logged = []
+
+    def stop_at_second_checkpoint(msg):  # the first (step 40) comes before SAC's first update
+        logged.append(msg)
+        if len(logged) == 2:
+            raise Interrupted
+
+    recipe = zoo.parse_recipe(["learner=sac", "n_envs=1", "batch_size=32", "hidden=32,32",
+                               "normalize_obs=false", "normalize_reward=false"])
+    with pytest.raises(Interrupted):
+        zoo.train_zoo("BallRun", tmp_path, seed=2, total_steps=800, eval_episodes=1, log=stop_at_second_checkpoint, recipe=recipe)
+    resume = tmp_path / "BallRun" / "resume_s2.pt"
+    state = torch.load(resume, weights_only=True)
+    assert {"actor_optimizer", "critic_optimizer", "log_ent_coef", "ent_coef_optimizer"} <= set(state)
+    assert state["log_ent_coef"].item() != 0.0  # the entropy coefficient was being tuned
+    messages = []
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=2, eval_episodes=1, log=messages.append)
+    assert any(m.startswith("[zoo BallRun] resumed at step 80") for m in messages) and not resume.exists()
+    member = manifest["members"]["2"]
+    assert member["complete"] and member["schedule"]["learner"] == "sac" and member["schedule"]["batch_size"] == 32
+    files = [c["file"] for c in manifest["checkpoints"]]
+    assert len(files) == 20
+    at_resume, refilled, last = (zoo.ZooPolicy.load(tmp_path / "BallRun" / files[i]) for i in (1, 2, -1))
+    assert at_resume.activation == "relu" and at_resume.layers[0][0].shape == (32, tasks.get("BallRun").obs_dim)
+    np.testing.assert_array_equal(at_resume.layers[0][0], refilled.layers[0][0])  # steps 80-120: refilling, no update
+    assert not np.allclose(at_resume.layers[0][0], last.layers[0][0])  # then it trains again
 
 
 def test_every_committed_zoo_member_is_complete_and_loads():
@@ -834,7 +912,8 @@ def test_every_committed_zoo_member_is_complete_and_loads():
         assert not list(task_dir.glob("resume_*")), task_dir.name
         assert {str(c["seed"]) for c in manifest["checkpoints"]} == set(manifest["members"]), task_dir.name
         for policy in zoo.load_zoo(task_dir.name):
-            assert policy.layers[0][0].shape[1] == spec.obs_dim and policy.log_std.shape == (spec.act_dim,)
+            assert policy.layers[0][0].shape[1] == spec.obs_dim
+            assert policy.mean_action(np.zeros(spec.obs_dim)).shape == (spec.act_dim,)
 
 
 def test_zoo_speed_benchmark_measures_recipe_variants_side_by_side(capsys):
@@ -844,11 +923,12 @@ def test_zoo_speed_benchmark_measures_recipe_variants_side_by_side(capsys):
 
     rates = measure("BallRun", {"task recipe": {}, "small": zoo.parse_recipe(["hidden=16,16"])}, blocks=1)
     assert set(rates) == {"task recipe", "small"} and all(r > 0 for r in rates.values())
-    model, normalizer, wrappers = zoo.make_ppo("BallRun", zoo.SCHEDULES["BallRun"], seed=0)
+    model, normalizer, wrappers = zoo.make_learner("BallRun", zoo.SCHEDULES["BallRun"], seed=0)
     assert len(wrappers) == zoo.SCHEDULES["BallRun"].n_envs and normalizer is model.get_env()
-    assert main(["BallRun", "--variant", "hidden=16,16", "--blocks", "1"]) == 0
+    assert main(["BallRun", "--variant", "hidden=16,16", "--variant", "learner=sac", "hidden=16,16", "--blocks", "1"]) == 0
     out = capsys.readouterr().out
     assert "environment alone" in out and "PPO, hidden=16,16" in out and "x the task recipe" in out
+    assert "SAC, learner=sac hidden=16,16" in out
 
 
 def test_zoo_members_training_at_once_keep_each_others_manifest_entries(tmp_path):

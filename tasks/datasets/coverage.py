@@ -74,7 +74,7 @@ def _range(r: tuple[float, float], fmt: str = "{:.0f}") -> str:
 
 
 def zoo_table(rows: list[dict]) -> str:
-    lines = ["| task | members | PPO steps | checkpoints | return range | of DSRL R range | cost range | "
+    lines = ["| task | members | training steps | checkpoints | return range | of DSRL R range | cost range | "
              "near 0 to > largest limit |",
              "|---|---:|---:|---:|---|---:|---|:---:|"]
     for r in rows:
