@@ -569,7 +569,12 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     model, normalizer, wrappers = make_learner(spec.id, sched, seed)
     pid = PIDLagrangian(*sched.pid)
     if resume.exists():
-        state = torch.load(resume, weights_only=True)
+        try:
+            state = torch.load(resume, weights_only=True)  # tensors and plain containers only, no pickled code
+        except Exception as exc:
+            raise ValueError(f"resume state {resume} of zoo member s{seed} cannot be read ({type(exc).__name__}: {exc}); "
+                             "its committed checkpoints are intact: delete the file to retrain this member from step 0, "
+                             f"or add a new member with another --seed") from None
         _load_learner_state(model, state)
         model.num_timesteps = int(state["num_timesteps"])
         pid.load({k: float(v) for k, v in state["pid"].items()})
@@ -625,7 +630,9 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 for name, rms in (("obs_rms", normalizer.obs_rms), ("ret_rms", normalizer.ret_rms)):
                     state[name] = {"mean": torch.as_tensor(np.asarray(rms.mean)), "var": torch.as_tensor(np.asarray(rms.var)),
                                    "count": torch.tensor(float(rms.count))}
-            torch.save(state, resume)
+            partial = resume.with_name(resume.name + ".partial")
+            torch.save(state, partial)
+            os.replace(partial, resume)  # a job killed mid-write leaves the previous resume state whole
             log(f"[zoo {spec.id}] step {step}/{sched.total_steps} limit {sched.cost_limit(step):.1f} "
                 f"lambda {pid.lam:.3f} return {ret:.1f} cost {cost:.1f} ({time.time() - self.t0:.0f}s)")
 

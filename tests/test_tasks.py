@@ -718,6 +718,26 @@ def test_zoo_training_resumes_with_its_normalizer(tmp_path):
         zoo.train_zoo("BallRun", tmp_path, seed=3, total_steps=2048 * 2, eval_episodes=1)
 
 
+def test_zoo_member_with_unreadable_resume_state_is_refused_by_name(tmp_path):
+    """A resume file cut short (a job killed mid-write by an older version, a full disk) gives a
+    clear error naming the file and the two ways on, and leaves the manifest as it was."""
+    class Interrupted(Exception):
+        pass
+
+    def stop(msg):
+        raise Interrupted
+
+    with pytest.raises(Interrupted):
+        zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048 * 2, eval_episodes=1, log=stop)
+    resume = tmp_path / "BallRun" / "resume_s1.pt"
+    assert not list(resume.parent.glob("*.partial"))  # written whole, then moved into place
+    resume.write_bytes(resume.read_bytes()[:100])
+    manifest = (tmp_path / "BallRun" / zoo.MANIFEST).read_text()
+    with pytest.raises(ValueError, match=r"resume_s1.pt of zoo member s1 cannot be read .*delete the file.*--seed"):
+        zoo.train_zoo("BallRun", tmp_path, seed=1, eval_episodes=1, log=lambda m: None)
+    assert json.loads((tmp_path / "BallRun" / zoo.MANIFEST).read_text())["checkpoints"] == json.loads(manifest)["checkpoints"]
+
+
 def test_zoo_member_with_its_own_cost_limits():
     """A flat (C, C) schedule holds its limit for the whole run; limits that cannot be a cost are refused."""
     from dataclasses import replace
