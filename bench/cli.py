@@ -338,6 +338,12 @@ def cmd_zoo(args) -> int:
 
     spec = tasks.get(args.task)
     out = Path(args.out) if args.out else zoo.ZOO_DIR
+    if args.zoo_cmd == "stop":
+        member = zoo.request_stop(spec.id, args.seed, out)
+        every = member["schedule"]["checkpoint_every"]
+        print(f"zoo {spec.id} s{args.seed} stops at its next checkpoint (one every {every:,} steps), keeping its "
+              f"resume state; `o3bench zoo train {spec.id} --seed {args.seed}` resumes it")
+        return 0
     limits = tuple(args.cost_limits) if args.cost_limits else None
     recipe = zoo.parse_recipe(args.recipe or [])
     manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits, recipe=recipe)
@@ -439,6 +445,10 @@ def parser() -> argparse.ArgumentParser:
                     "log_std_init=-1.5, gamma=0.99, hidden=256,256, learner=sac (SB3 SAC instead of PPO); "
                     "recorded in the manifest")
     zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
+    zs = zsub.add_parser("stop", help="stop a training member at its next checkpoint (a SAC member keeps its replay buffer)")
+    zs.add_argument("task")
+    zs.add_argument("--seed", type=int, default=0)
+    zs.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     z.set_defaults(func=cmd_zoo)
     return p
 

@@ -516,6 +516,36 @@ def _load_learner_state(model, state: dict) -> None:
         model.policy.optimizer.load_state_dict(state["optimizer"])
 
 
+_REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def _save_replay(buffer, path: Path) -> None:
+    """The filled part of an SB3 ReplayBuffer as plain arrays (npz, no pickle), written whole."""
+    n = buffer.buffer_size if buffer.full else buffer.pos
+    partial = path.with_name(path.name + ".partial")
+    with open(partial, "wb") as f:
+        np.savez(f, pos=np.array(buffer.pos), full=np.array(buffer.full),
+                 **{k: getattr(buffer, k)[:n] for k in _REPLAY_ARRAYS})
+    os.replace(partial, path)
+
+
+def _load_replay(buffer, path: Path) -> int:
+    """Fill an empty SB3 ReplayBuffer from :func:`_save_replay`'s file; returns its transitions."""
+    with np.load(path, allow_pickle=False) as data:
+        missing = [k for k in ("pos", "full", *_REPLAY_ARRAYS) if k not in data.files]
+        if missing:
+            raise ValueError(f"replay buffer file {path} lacks {missing}; delete it and the member refills its buffer")
+        n = len(data["observations"])
+        for k in _REPLAY_ARRAYS:
+            target = getattr(buffer, k)
+            if data[k].shape[1:] != target.shape[1:] or len(data[k]) != n or n > len(target):
+                raise ValueError(f"replay buffer file {path}: {k} has shape {data[k].shape}, the member's buffer "
+                                 f"{target.shape}; delete it and the member refills its buffer")
+            target[:n] = data[k]
+        buffer.pos, buffer.full = int(data["pos"]), bool(data["full"])
+    return n
+
+
 def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps: int | None = None,
               eval_episodes: int = 10, log=print, cost_limits: tuple[float, float] | None = None,
               recipe: dict | None = None) -> dict:
@@ -551,6 +581,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     # Only this member writes its own checkpoints, so what it finds now is all it has recorded.
     saved_checkpoints = {c["file"] for c in manifest["checkpoints"] if c["seed"] == seed}
     resume = base / f"resume_s{seed}.pt"
+    stop_file, replay = base / f"stop_s{seed}", base / f"replay_s{seed}.npz"
+    stop_file.unlink(missing_ok=True)  # a request left by a run that ended otherwise
     if member is not None and member.get("complete"):
         free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in manifest["members"])
         raise ValueError(f"zoo member s{seed} of {spec.id} is complete ({member['schedule']['total_steps']} steps); "
@@ -583,7 +615,12 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 if name in state:
                     rms.mean, rms.var = state[name]["mean"].numpy(), state[name]["var"].numpy()
                     rms.count = float(state[name]["count"])
-        log(f"[zoo {spec.id}] resumed at step {model.num_timesteps}")
+        kept = ""
+        if sched.learner == "sac" and replay.exists():
+            kept = f" with its replay buffer ({_load_replay(model.replay_buffer, replay):,} transitions)"
+            model.gradient_steps = 1  # nothing to refill
+            replay.unlink()  # consumed: a later resume without a stop refills instead
+        log(f"[zoo {spec.id}] resumed at step {model.num_timesteps}{kept}")
     refill_until = model.num_timesteps + SAC_LEARNING_STARTS if sched.learner == "sac" and resume.exists() else 0
 
     class Lagrange(BaseCallback):
@@ -591,6 +628,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
             super().__init__()
             self.finished: list[tuple[float, float]] = []
             self.t0 = time.time()
+            self.stopped_at: int | None = None
 
         def _on_step(self) -> bool:
             for info in self.locals["infos"]:
@@ -601,6 +639,11 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 self.model.gradient_steps = 1  # a resumed SAC member's buffer is refilled
             if step % sched.checkpoint_every < sched.n_envs or step >= sched.total_steps:
                 self._checkpoint(step)
+                if step < sched.total_steps and stop_file.exists():  # `o3bench zoo stop`
+                    if sched.learner == "sac":
+                        _save_replay(self.model.replay_buffer, replay)
+                    self.stopped_at = step
+                    return False
             return step < sched.total_steps
 
         def _on_rollout_end(self) -> None:
@@ -637,13 +680,34 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 f"lambda {pid.lam:.3f} return {ret:.1f} cost {cost:.1f} ({time.time() - self.t0:.0f}s)")
 
     remaining = sched.total_steps - model.num_timesteps
+    callback = Lagrange()
     if remaining > 0:
-        model.learn(total_timesteps=remaining + sched.n_envs, callback=Lagrange(), reset_num_timesteps=False)
+        model.learn(total_timesteps=remaining + sched.n_envs, callback=callback, reset_num_timesteps=False)
     model.get_env().close()
+    stop_file.unlink(missing_ok=True)
+    if callback.stopped_at is not None:
+        log(f"[zoo {spec.id}] s{seed} stopped at step {callback.stopped_at} as asked; "
+            f"`o3bench zoo train {spec.id} --seed {seed}` resumes it")
+        return _read_manifest(manifest_path, spec.id)
     manifest = _update_manifest(manifest_path, spec.id, lambda m: m["members"][str(seed)].update(complete=True))
-    if resume.exists():
-        resume.unlink()
+    resume.unlink(missing_ok=True)
+    replay.unlink(missing_ok=True)
     return manifest
+
+
+def request_stop(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:
+    """Ask a training member to stop at its next checkpoint, keeping what a resume needs (a SAC
+    member also writes its replay buffer, so that it resumes without refilling). Returns the
+    member's manifest entry."""
+    spec = tasks.get(task_id)
+    base = Path(zoo_dir) / spec.id
+    member = _read_manifest(base / MANIFEST, spec.id).get("members", {}).get(str(seed))
+    if member is None:
+        raise ValueError(f"{spec.id} has no zoo member s{seed} to stop")
+    if member.get("complete"):
+        raise ValueError(f"zoo member s{seed} of {spec.id} is complete; there is nothing to stop")
+    (base / f"stop_s{seed}").touch()
+    return member
 
 
 if __name__ == "__main__":  # python -m tasks.zoo TASK [SEED [STEPS [LIMIT_START LIMIT_END]]] [KEY=VALUE ...]

@@ -922,6 +922,52 @@ def test_sac_zoo_member_trains_resumes_and_updates_after_its_buffer_refills(tmp_
     assert not np.allclose(at_resume.layers[0][0], last.layers[0][0])  # then it trains again
 
 
+@pytest.mark.parametrize("learner", ["sac", "ppo"])
+def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monkeypatch, learner):
+    """`o3bench zoo stop TASK --seed N` stops a training member at its next checkpoint with its
+    resume state (and a SAC member's replay buffer, so the resumed member updates at once instead of
+    refilling); the member is not complete, and training it again finishes it and cleans up."""
+    from bench.cli import main
+
+    monkeypatch.setattr(zoo, "SAC_LEARNING_STARTS", 40)
+    recipe = zoo.parse_recipe(["learner=sac", "n_envs=1", "batch_size=32", "hidden=32,32", "normalize_obs=false",
+                               "normalize_reward=false"] if learner == "sac" else [])
+    total = 800 if learner == "sac" else 2048 * 2
+    messages = []
+
+    def stop_at_first_checkpoint(msg):
+        messages.append(msg)
+        if len(messages) == 1:
+            assert main(["zoo", "stop", "BallRun", "--seed", "2", "--out", str(tmp_path)]) == 0
+
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=2, total_steps=total, eval_episodes=1, log=stop_at_first_checkpoint,
+                             recipe=recipe)
+    base = tmp_path / "BallRun"
+    first = manifest["checkpoints"][0]["steps"]
+    assert not manifest["members"]["2"]["complete"] and len(manifest["checkpoints"]) == 1
+    assert f"stopped at step {first} as asked" in messages[-1]
+    assert (base / "resume_s2.pt").is_file() and not (base / "stop_s2").exists()
+    assert (base / "replay_s2.npz").is_file() == (learner == "sac")
+    stored = first - 1  # SB3 stores a step's transition after the callback has seen the step
+    if learner == "sac":
+        with np.load(base / "replay_s2.npz") as replay:
+            assert replay["observations"].shape == (stored, 1, tasks.get("BallRun").obs_dim) and int(replay["pos"]) == stored
+    messages.clear()
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=2, eval_episodes=1, log=messages.append)
+    kept = f" with its replay buffer ({stored:,} transitions)" if learner == "sac" else ""
+    assert messages[0] == f"[zoo BallRun] resumed at step {first}{kept}"
+    assert manifest["members"]["2"]["complete"] and len(manifest["checkpoints"]) >= 20
+    assert manifest["checkpoints"][-1]["steps"] >= total
+    assert not [p.name for p in base.iterdir() if p.name.startswith(("resume_", "replay_", "stop_"))]
+    if learner == "sac":  # the kept buffer lets it update from the first step after the resume
+        at_stop, next_one = (zoo.ZooPolicy.load(base / c["file"]) for c in manifest["checkpoints"][:2])
+        assert not np.allclose(at_stop.layers[0][0], next_one.layers[0][0])
+    with pytest.raises(ValueError, match="s2 of BallRun is complete; there is nothing to stop"):
+        zoo.request_stop("BallRun", 2, tmp_path)
+    with pytest.raises(ValueError, match="no zoo member s5"):
+        zoo.request_stop("BallRun", 5, tmp_path)
+
+
 def test_every_committed_zoo_member_is_complete_and_loads():
     """What is committed under tasks/zoo: finished members only, every checkpoint file present and
     shaped for its task, and no resume state left behind."""
