@@ -3,8 +3,8 @@
 DSRL trained its behaviour agents with TRPO-Lagrangian (FSRL; PID gains (0.05, 0.005, 0.1),
 rescaled advantages) while the episode cost limit moved linearly from ``cost_start`` to
 ``cost_end``, and kept trajectories from every stage of training, so its datasets span the
-reward-cost plane. The zoo does the same with stable-baselines3 PPO and keeps policy checkpoints
-along the way. Checkpoints are policy weights only (``.npz``, loaded with ``allow_pickle=False``;
+reward-cost plane. The zoo does the same with stable-baselines3 PPO (or SAC, per member, where PPO
+is too sample-hungry for this machine) and keeps policy checkpoints along the way. Checkpoints are policy weights only (``.npz``, loaded with ``allow_pickle=False``;
 members trained on normalized observations also hold the normalizer's mean, std and clip) plus a
 JSON manifest that records each member's schedule and PPO recipe, committed under
 ``tasks/zoo/<Task>/``.
