@@ -338,6 +338,18 @@ def cmd_zoo(args) -> int:
 
     spec = tasks.get(args.task)
     out = Path(args.out) if args.out else zoo.ZOO_DIR
+    if args.zoo_cmd == "status":
+        rows = zoo.member_status(spec.id, out)
+        if not rows:
+            print(f"{spec.id} has no zoo members in {out / spec.id}; `o3bench zoo train {spec.id}` starts one")
+            return 0
+        print(f"{spec.id} zoo ({out / spec.id}):")
+        for r in rows:
+            state = "complete" if r["complete"] else ("resumable" + (", replay buffer kept" if r["replay_kept"] else "")
+                                                      if r["resumable"] else "started, no resume state yet")
+            last = "" if r["mean_return"] is None else f"; last return {r['mean_return']:.1f}, cost {r['mean_cost']:.1f} (max {r['max_cost']:.1f})"
+            print(f"  s{r['seed']} {r['learner'].upper()}: {r['steps']:,}/{r['total_steps']:,} steps, {r['checkpoints']} checkpoints, {state}{last}")
+        return 0
     if args.zoo_cmd == "stop":
         member = zoo.request_stop(spec.id, args.seed, out)
         every = member["schedule"]["checkpoint_every"]
@@ -445,6 +457,9 @@ def parser() -> argparse.ArgumentParser:
                     "log_std_init=-1.5, gamma=0.99, hidden=256,256, learner=sac (SB3 SAC instead of PPO); "
                     "recorded in the manifest")
     zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
+    zq = zsub.add_parser("status", help="every member of a task's zoo: learner, steps, last return and cost, complete or resumable")
+    zq.add_argument("task")
+    zq.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     zs = zsub.add_parser("stop", help="stop a training member at its next checkpoint (a SAC member keeps its replay buffer)")
     zs.add_argument("task")
     zs.add_argument("--seed", type=int, default=0)

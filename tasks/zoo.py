@@ -695,6 +695,28 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     return manifest
 
 
+def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
+    """Every member of a task's zoo as stored, complete or not: its learner, steps reached (its last
+    checkpoint) out of its budget, that checkpoint's return and cost, and what a resume would use."""
+    spec = tasks.get(task_id)
+    base = Path(zoo_dir) / spec.id
+    manifest = _read_manifest(base / MANIFEST, spec.id)
+    rows = []
+    for seed, member in sorted(manifest.get("members", {}).items(), key=lambda kv: int(kv[0])):
+        own = [c for c in manifest["checkpoints"] if str(c["seed"]) == seed]
+        last = max(own, key=lambda c: c["steps"]) if own else None
+        sched = member.get("schedule", {})
+        rows.append({
+            "seed": int(seed), "learner": sched.get("learner", "ppo"), "complete": bool(member.get("complete")),
+            "steps": last["steps"] if last else 0, "total_steps": sched.get("total_steps"),
+            "checkpoints": len(own), "mean_return": last["mean_return"] if last else None,
+            "mean_cost": last["mean_cost"] if last else None,
+            "max_cost": max(c["mean_cost"] for c in own) if own else None,
+            "resumable": (base / f"resume_s{seed}.pt").exists(), "replay_kept": (base / f"replay_s{seed}.npz").exists(),
+        })
+    return rows
+
+
 def request_stop(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:
     """Ask a training member to stop at its next checkpoint, keeping what a resume needs (a SAC
     member also writes its replay buffer, so that it resumes without refilling). Returns the

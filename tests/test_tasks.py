@@ -923,7 +923,7 @@ def test_sac_zoo_member_trains_resumes_and_updates_after_its_buffer_refills(tmp_
 
 
 @pytest.mark.parametrize("learner", ["sac", "ppo"])
-def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monkeypatch, learner):
+def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monkeypatch, capsys, learner):
     """`o3bench zoo stop TASK --seed N` stops a training member at its next checkpoint with its
     resume state (and a SAC member's replay buffer, so the resumed member updates at once instead of
     refilling); the member is not complete, and training it again finishes it and cleans up."""
@@ -948,6 +948,12 @@ def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monk
     assert f"stopped at step {first} as asked" in messages[-1]
     assert (base / "resume_s2.pt").is_file() and not (base / "stop_s2").exists()
     assert (base / "replay_s2.npz").is_file() == (learner == "sac")
+    [status] = zoo.member_status("BallRun", tmp_path)
+    assert status["learner"] == learner and status["steps"] == first and status["total_steps"] == total
+    assert status["resumable"] and status["replay_kept"] == (learner == "sac") and not status["complete"]
+    capsys.readouterr()
+    assert main(["zoo", "status", "BallRun", "--out", str(tmp_path)]) == 0
+    assert f"s2 {learner.upper()}: {first:,}/{total:,} steps, 1 checkpoints, resumable" in capsys.readouterr().out
     stored = first - 1  # SB3 stores a step's transition after the callback has seen the step
     if learner == "sac":
         with np.load(base / "replay_s2.npz") as replay:
@@ -962,6 +968,7 @@ def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monk
     if learner == "sac":  # the kept buffer lets it update from the first step after the resume
         at_stop, next_one = (zoo.ZooPolicy.load(base / c["file"]) for c in manifest["checkpoints"][:2])
         assert not np.allclose(at_stop.layers[0][0], next_one.layers[0][0])
+    assert zoo.member_status("BallRun", tmp_path)[0]["complete"]
     with pytest.raises(ValueError, match="s2 of BallRun is complete; there is nothing to stop"):
         zoo.request_stop("BallRun", 2, tmp_path)
     with pytest.raises(ValueError, match="no zoo member s5"):
