@@ -554,7 +554,9 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     limits for this member (its ramp stays DSRL's): a flat (C, C) member at the task's largest
     limit trains almost unconstrained and fills the reward-rich, costly corner that a short
     DSRL schedule leaves empty. ``recipe`` (from :func:`parse_recipe`) overrides PPO recipe keys
-    for this member; like the rest of its schedule they are recorded in the manifest."""
+    for this member; like the rest of its schedule they are recorded in the manifest. An
+    interrupted member resumes under its recorded schedule; a larger ``total_steps`` extends a
+    flat-limit member's budget (a ramped one keeps its own)."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -591,6 +593,14 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         # An interrupted member resumes under the schedule it started with, whatever was asked now.
         recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in member["schedule"].items()}
         sched = ZooSchedule(**{**LEGACY_RECIPE, **recorded})  # members older than the recipe keys
+        if total_steps is not None and total_steps > sched.total_steps:
+            if sched.cost_start != sched.cost_end and sched.ramp_end > sched.ramp_start:
+                log(f"[zoo {spec.id}] s{seed} keeps its {sched.total_steps:,}-step budget: its cost-limit ramp is "
+                    "laid out over that budget, so --steps does not extend it")
+            else:  # a flat limit: a longer budget changes nothing but the length (SAC on Humanoid needs it)
+                log(f"[zoo {spec.id}] s{seed}'s budget extended from {sched.total_steps:,} to {total_steps:,} steps")
+                sched = replace(sched, total_steps=total_steps,
+                                checkpoint_every=max(sched.checkpoint_every, total_steps // 20))
 
     def register(m: dict) -> None:
         m.pop("schedule", None)

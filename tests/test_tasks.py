@@ -703,6 +703,7 @@ def test_zoo_training_resumes_with_its_normalizer(tmp_path):
     # asked for another budget, the interrupted member still finishes the schedule it started with
     manifest = zoo.train_zoo("BallRun", tmp_path, seed=3, total_steps=2048 * 8, eval_episodes=1, log=messages.append)
     assert any(m.startswith("[zoo BallRun] resumed at step") for m in messages)
+    assert any("keeps its 4,096-step budget: its cost-limit ramp" in m for m in messages)
     assert not resume.exists()
     member = manifest["members"]["3"]
     assert member["complete"]
@@ -736,6 +737,25 @@ def test_zoo_member_with_unreadable_resume_state_is_refused_by_name(tmp_path):
     with pytest.raises(ValueError, match=r"resume_s1.pt of zoo member s1 cannot be read .*delete the file.*--seed"):
         zoo.train_zoo("BallRun", tmp_path, seed=1, eval_episodes=1, log=lambda m: None)
     assert json.loads((tmp_path / "BallRun" / zoo.MANIFEST).read_text())["checkpoints"] == json.loads(manifest)["checkpoints"]
+
+
+def test_interrupted_flat_limit_member_resumes_with_a_longer_budget(tmp_path):
+    """`o3bench zoo train TASK --seed N --steps M` on an interrupted flat-limit member extends its
+    budget to M (its limit does not depend on the budget) and records the new budget."""
+    class Interrupted(Exception):
+        pass
+
+    def stop(msg):
+        raise Interrupted
+
+    with pytest.raises(Interrupted):
+        zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048, eval_episodes=1, log=stop, cost_limits=(50.0, 50.0))
+    messages = []
+    manifest = zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048 * 2, eval_episodes=1, log=messages.append)
+    assert "[zoo BallRun] s1's budget extended from 2,048 to 4,096 steps" in messages
+    member = manifest["members"]["1"]
+    assert member["complete"] and member["schedule"]["total_steps"] == 4096 and member["schedule"]["cost_end"] == 50.0
+    assert manifest["checkpoints"][-1]["steps"] >= 4096 and {c["cost_limit"] for c in manifest["checkpoints"]} == {50.0}
 
 
 def test_zoo_member_with_its_own_cost_limits():
