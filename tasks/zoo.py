@@ -333,9 +333,8 @@ def _export_actor(model, normalizer=None, action_scale: float = 1.0) -> dict[str
     Either way the checkpoint acts in the env's own units and keeps ``action_scale`` so that the
     loader clips to the band the member trained in."""
     import torch
-    from stable_baselines3 import SAC
 
-    sac = isinstance(model, SAC)
+    sac = _is_sac(model)
     hidden = model.actor.latent_pi if sac else model.policy.mlp_extractor.policy_net
     linears = [m for m in hidden if isinstance(m, torch.nn.Linear)]
     linears.append(model.actor.mu if sac else model.policy.action_net)
@@ -368,10 +367,22 @@ def _export_actor(model, normalizer=None, action_scale: float = 1.0) -> dict[str
     return out
 
 
+def _write_whole(path: Path, write) -> None:
+    """``write(file)`` into ``<path>.partial``, then move it into place: a job killed mid-write
+    leaves the previous file whole, never a half-written one under the real name."""
+    partial = path.with_name(path.name + ".partial")
+    with open(partial, "wb") as f:
+        write(f)
+    os.replace(partial, path)
+
+
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    _write_whole(path, lambda f: f.write(json.dumps(data, indent=1).encode()))
+
+
+def _member_files(base: Path, seed: int) -> tuple[Path, Path, Path]:
+    """A member's local, uncommitted files: resume state, kept replay buffer, stop request."""
+    return base / f"resume_s{seed}.pt", base / f"replay_s{seed}.npz", base / f"stop_s{seed}"
 
 
 def _read_manifest(path: Path, task_id: str) -> dict:
@@ -482,12 +493,19 @@ def make_learner(task_id: str, sched: ZooSchedule, seed: int):
 SAC_LEARNING_STARTS = 10_000  # rl-baselines3-zoo's Humanoid setting: random actions before updates
 
 
+def _is_sac(model) -> bool:
+    from stable_baselines3 import SAC
+
+    return isinstance(model, SAC)
+
+
 def _learner_state(model) -> dict:
     """What a resume restores: the networks and their optimizers (and SAC's entropy coefficient).
-    SAC's replay buffer is not kept (gigabytes at Humanoid's 376-dim observations): a resumed SAC
-    member refills it with its own actions for ``SAC_LEARNING_STARTS`` steps before it updates again."""
+    SAC's replay buffer (gigabytes at Humanoid's 376-dim observations) is kept only by a requested
+    stop (:func:`_save_replay`); otherwise a resumed SAC member refills it with its own actions for
+    ``SAC_LEARNING_STARTS`` steps before it updates again."""
     state = {"policy": model.policy.state_dict()}
-    if hasattr(model, "ent_coef_optimizer"):
+    if _is_sac(model):
         state["actor_optimizer"] = model.actor.optimizer.state_dict()
         state["critic_optimizer"] = model.critic.optimizer.state_dict()
         if model.ent_coef_optimizer is not None:
@@ -502,16 +520,13 @@ def _load_learner_state(model, state: dict) -> None:
     import torch
 
     model.policy.load_state_dict(state["policy"])
-    if hasattr(model, "ent_coef_optimizer"):
+    if _is_sac(model):
         model.actor.optimizer.load_state_dict(state["actor_optimizer"])
         model.critic.optimizer.load_state_dict(state["critic_optimizer"])
         if "log_ent_coef" in state:
             with torch.no_grad():
                 model.log_ent_coef.copy_(state["log_ent_coef"])
             model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
-        # Refill the replay buffer with the policy's own actions before updating again (SB3's
-        # learning_starts would act at random instead); the callback sets gradient_steps back.
-        model.gradient_steps = 0
     else:
         model.policy.optimizer.load_state_dict(state["optimizer"])
 
@@ -522,11 +537,8 @@ _REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "do
 def _save_replay(buffer, path: Path) -> None:
     """The filled part of an SB3 ReplayBuffer as plain arrays (npz, no pickle), written whole."""
     n = buffer.buffer_size if buffer.full else buffer.pos
-    partial = path.with_name(path.name + ".partial")
-    with open(partial, "wb") as f:
-        np.savez(f, pos=np.array(buffer.pos), full=np.array(buffer.full),
-                 **{k: getattr(buffer, k)[:n] for k in _REPLAY_ARRAYS})
-    os.replace(partial, path)
+    _write_whole(path, lambda f: np.savez(f, pos=np.array(buffer.pos), full=np.array(buffer.full),
+                                          **{k: getattr(buffer, k)[:n] for k in _REPLAY_ARRAYS}))
 
 
 def _load_replay(buffer, path: Path) -> int:
@@ -582,8 +594,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     member = manifest.get("members", {}).get(str(seed))
     # Only this member writes its own checkpoints, so what it finds now is all it has recorded.
     saved_checkpoints = {c["file"] for c in manifest["checkpoints"] if c["seed"] == seed}
-    resume = base / f"resume_s{seed}.pt"
-    stop_file, replay = base / f"stop_s{seed}", base / f"replay_s{seed}.npz"
+    resume, replay, stop_file = _member_files(base, seed)
     stop_file.unlink(missing_ok=True)  # a request left by a run that ended otherwise
     if member is not None and member.get("complete"):
         free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in manifest["members"])
@@ -610,6 +621,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     _update_manifest(manifest_path, spec.id, register)
     model, normalizer, wrappers = make_learner(spec.id, sched, seed)
     pid = PIDLagrangian(*sched.pid)
+    refill_until = 0  # a resumed SAC member without its buffer: no updates before this step
     if resume.exists():
         try:
             state = torch.load(resume, weights_only=True)  # tensors and plain containers only, no pickled code
@@ -628,10 +640,13 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
         kept = ""
         if sched.learner == "sac" and replay.exists():
             kept = f" with its replay buffer ({_load_replay(model.replay_buffer, replay):,} transitions)"
-            model.gradient_steps = 1  # nothing to refill
             replay.unlink()  # consumed: a later resume without a stop refills instead
+        elif sched.learner == "sac":
+            # Refill the buffer with the policy's own actions before updating again (SB3's
+            # learning_starts would act at random instead); the callback turns updates back on.
+            model.gradient_steps = 0
+            refill_until = model.num_timesteps + SAC_LEARNING_STARTS
         log(f"[zoo {spec.id}] resumed at step {model.num_timesteps}{kept}")
-    refill_until = model.num_timesteps + SAC_LEARNING_STARTS if sched.learner == "sac" and resume.exists() else 0
 
     class Lagrange(BaseCallback):
         def __init__(self):
@@ -646,7 +661,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                     self.finished.append(info["episode_return_cost"])
             step = self.model.num_timesteps
             if refill_until and step >= refill_until and self.model.gradient_steps == 0:
-                self.model.gradient_steps = 1  # a resumed SAC member's buffer is refilled
+                self.model.gradient_steps = 1  # the buffer is refilled
             if step % sched.checkpoint_every < sched.n_envs or step >= sched.total_steps:
                 self._checkpoint(step)
                 if step < sched.total_steps and stop_file.exists():  # `o3bench zoo stop`
@@ -683,9 +698,7 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 for name, rms in (("obs_rms", normalizer.obs_rms), ("ret_rms", normalizer.ret_rms)):
                     state[name] = {"mean": torch.as_tensor(np.asarray(rms.mean)), "var": torch.as_tensor(np.asarray(rms.var)),
                                    "count": torch.tensor(float(rms.count))}
-            partial = resume.with_name(resume.name + ".partial")
-            torch.save(state, partial)
-            os.replace(partial, resume)  # a job killed mid-write leaves the previous resume state whole
+            _write_whole(resume, lambda f: torch.save(state, f))
             log(f"[zoo {spec.id}] step {step}/{sched.total_steps} limit {sched.cost_limit(step):.1f} "
                 f"lambda {pid.lam:.3f} return {ret:.1f} cost {cost:.1f} ({time.time() - self.t0:.0f}s)")
 
@@ -722,7 +735,7 @@ def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
             "checkpoints": len(own), "mean_return": last["mean_return"] if last else None,
             "mean_cost": last["mean_cost"] if last else None,
             "max_cost": max(c["mean_cost"] for c in own) if own else None,
-            "resumable": (base / f"resume_s{seed}.pt").exists(), "replay_kept": (base / f"replay_s{seed}.npz").exists(),
+            "resumable": _member_files(base, int(seed))[0].exists(), "replay_kept": _member_files(base, int(seed))[1].exists(),
         })
     return rows
 
@@ -738,7 +751,7 @@ def request_stop(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:
         raise ValueError(f"{spec.id} has no zoo member s{seed} to stop")
     if member.get("complete"):
         raise ValueError(f"zoo member s{seed} of {spec.id} is complete; there is nothing to stop")
-    (base / f"stop_s{seed}").touch()
+    _member_files(base, seed)[2].touch()
     return member
 
 
