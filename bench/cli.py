@@ -348,7 +348,9 @@ def cmd_zoo(args) -> int:
             state = "complete" if r["complete"] else ("resumable" + (", replay buffer kept" if r["replay_kept"] else "")
                                                       if r["resumable"] else "started, no resume state yet")
             last = "" if r["mean_return"] is None else f"; last return {r['mean_return']:.1f}, cost {r['mean_cost']:.1f} (max {r['max_cost']:.1f})"
-            print(f"  s{r['seed']} {r['learner'].upper()}: {r['steps']:,}/{r['total_steps']:,} steps, {r['checkpoints']} checkpoints, {state}{last}")
+            fork = f" (forked from s{r['forked_from']['seed']} at {r['forked_from']['step']:,})" if r["forked_from"] else ""
+            print(f"  s{r['seed']} {r['learner'].upper()}{fork}: {r['steps']:,}/{r['total_steps']:,} steps, "
+                  f"{r['checkpoints']} checkpoints, {state}{last}")
         return 0
     if args.zoo_cmd == "stop":
         member = zoo.request_stop(spec.id, args.seed, out)
@@ -358,7 +360,8 @@ def cmd_zoo(args) -> int:
         return 0
     limits = tuple(args.cost_limits) if args.cost_limits else None
     recipe = zoo.parse_recipe(args.recipe or [])
-    manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits, recipe=recipe)
+    manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits, recipe=recipe,
+                             fork_from=args.fork_from)
     print(f"zoo {spec.id}: {len(manifest['checkpoints'])} checkpoints in {out / spec.id}")
     return 0
 
@@ -456,6 +459,9 @@ def parser() -> argparse.ArgumentParser:
                     help="override one recipe key for this member (repeatable), e.g. batch_size=256, "
                     "log_std_init=-1.5, gamma=0.99, hidden=256,256, learner=sac (SB3 SAC instead of PPO); "
                     "recorded in the manifest")
+    zt.add_argument("--fork-from", type=int, metavar="SEED",
+                    help="start this new member from member SEED's resume state (networks, optimizers, multiplier, "
+                    "steps) with this call's --recipe/--steps/--cost-limits on top, e.g. recipe forward_bonus=2")
     zt.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     zq = zsub.add_parser("status", help="every member of a task's zoo: learner, steps, last return and cost, complete or resumable")
     zq.add_argument("task")

@@ -62,6 +62,12 @@ class ZooSchedule:
     # its velocity threshold only after tens of millions of steps). Datasets record the env's own
     # reward and cost; only the behaviour differs. 0 = DSRL's objective.
     cost_bonus: float = 0.0
+    # Training reward + forward_bonus * v_x (the velocity tasks' info["x_velocity"], the same v_x
+    # their reward pays 1.25 (Humanoid) or 1 per m/s for): a dense push towards speed for a member
+    # whose gait stays far below the velocity threshold, where cost_bonus gives no signal because
+    # the cost is never paid. Like cost_bonus, it changes only the behaviour; datasets record the
+    # env's own reward and cost. 0 = DSRL's objective.
+    forward_bonus: float = 0.0
     # The learner: "ppo" (DSRL's on-policy family; every member before session 7) or "sac" (SB3
     # SAC, rl-baselines3-zoo's Humanoid settings: replay 1M, learning starts after 10k steps,
     # automatic entropy). SAC's sample efficiency is what a task needs whose PPO members do not
@@ -124,8 +130,9 @@ def parse_recipe(items: list[str] | tuple[str, ...]) -> dict:
             raise ValueError(f"recipe key {key} must be finite, got {value!r}")
         if kind == "int" and parsed <= 0:
             raise ValueError(f"recipe key {key} must be positive, got {parsed}")
-        if key == "cost_bonus" and parsed < 0:
-            raise ValueError(f"recipe key cost_bonus must be >= 0 (a bonus per unit of cost), got {parsed}")
+        if key in ("cost_bonus", "forward_bonus") and parsed < 0:
+            unit = "unit of cost" if key == "cost_bonus" else "m/s of forward velocity"
+            raise ValueError(f"recipe key {key} must be >= 0 (a bonus per {unit}), got {parsed}")
         if key == "action_scale" and not 0 < parsed <= 1:
             raise ValueError(f"recipe key action_scale must lie in (0, 1] (a fraction of the task's action box), got {parsed}")
         if key == "learner" and parsed not in LEARNERS:
@@ -197,12 +204,14 @@ class ScaledActionWrapper(gym.ActionWrapper):
 
 
 class LagrangianCostWrapper(gym.Wrapper):
-    """Trains on (r + bonus c - lambda c) / (1 + lambda); lambda is set from outside by the PID
-    controller; ``cost_bonus`` is the recipe's (0 but for cost-seeking members)."""
+    """Trains on (r + cost_bonus c + forward_bonus v_x - lambda c) / (1 + lambda); lambda is set
+    from outside by the PID controller; the bonuses are the recipe's (0 but for cost-seeking
+    members)."""
 
-    def __init__(self, env: gym.Env, cost_bonus: float = 0.0) -> None:
+    def __init__(self, env: gym.Env, cost_bonus: float = 0.0, forward_bonus: float = 0.0) -> None:
         super().__init__(env)
         self.cost_bonus = float(cost_bonus)
+        self.forward_bonus = float(forward_bonus)
         self.lam = 0.0
         self.ep_ret = 0.0
         self.ep_cost = 0.0
@@ -218,7 +227,10 @@ class LagrangianCostWrapper(gym.Wrapper):
         self.ep_cost += cost
         if terminated or truncated:
             info["episode_return_cost"] = (self.ep_ret, self.ep_cost)
-        return obs, (reward + self.cost_bonus * cost - self.lam * cost) / (1.0 + self.lam), terminated, truncated, info
+        shaped = reward + self.cost_bonus * cost - self.lam * cost
+        if self.forward_bonus:
+            shaped += self.forward_bonus * float(info["x_velocity"])
+        return obs, shaped / (1.0 + self.lam), terminated, truncated, info
 
 
 class PIDLagrangian:
@@ -467,7 +479,7 @@ def make_learner(task_id: str, sched: ZooSchedule, seed: int):
     def make_env():
         env = tasks.make(task_id)
         w = LagrangianCostWrapper(env if sched.action_scale == 1.0 else ScaledActionWrapper(env, sched.action_scale),
-                                  cost_bonus=sched.cost_bonus)
+                                  cost_bonus=sched.cost_bonus, forward_bonus=sched.forward_bonus)
         wrappers.append(w)
         return w
 
@@ -560,7 +572,7 @@ def _load_replay(buffer, path: Path) -> int:
 
 def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps: int | None = None,
               eval_episodes: int = 10, log=print, cost_limits: tuple[float, float] | None = None,
-              recipe: dict | None = None) -> dict:
+              recipe: dict | None = None, fork_from: int | None = None) -> dict:
     """Train (or resume) one member of a task's zoo; returns the manifest. Resumes from
     ``<out>/<task>/resume_s<seed>.pt``. ``cost_limits`` = (start, end) replaces the task's DSRL
     limits for this member (its ramp stays DSRL's): a flat (C, C) member at the task's largest
@@ -568,7 +580,13 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     DSRL schedule leaves empty. ``recipe`` (from :func:`parse_recipe`) overrides PPO recipe keys
     for this member; like the rest of its schedule they are recorded in the manifest. An
     interrupted member resumes under its recorded schedule; a larger ``total_steps`` extends a
-    flat-limit member's budget (a ramped one keeps its own)."""
+    flat-limit member's budget (a ramped one keeps its own).
+
+    ``fork_from`` = P starts this new member from member P's resume state (its networks,
+    optimizers, multiplier and step count) under P's recorded schedule with this call's overrides
+    on top (a bonus, a budget, limits; not the learner or the network shape): a gait that took P
+    hundreds of thousands of steps to learn is pushed somewhere else without learning it again.
+    Its checkpoints count steps from P's start; the manifest records where it forked."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -596,11 +614,16 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     saved_checkpoints = {c["file"] for c in manifest["checkpoints"] if c["seed"] == seed}
     resume, replay, stop_file = _member_files(base, seed)
     stop_file.unlink(missing_ok=True)  # a request left by a run that ended otherwise
-    if member is not None and member.get("complete"):
+    forked = None
+    if fork_from is not None:
+        sched, forked = _fork_schedule(spec.id, manifest, base, seed, fork_from, total_steps, cost_limits, recipe)
+    elif member is not None and member.get("complete"):
         free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in manifest["members"])
         raise ValueError(f"zoo member s{seed} of {spec.id} is complete ({member['schedule']['total_steps']} steps); "
                          f"add another with --seed {free}")
-    if member is not None and resume.exists():
+    if forked is None and member is not None:
+        forked = member.get("forked_from")  # a fork resuming: keep its record
+    if fork_from is None and member is not None and resume.exists():
         # An interrupted member resumes under the schedule it started with, whatever was asked now.
         recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in member["schedule"].items()}
         sched = ZooSchedule(**{**LEGACY_RECIPE, **recorded})  # members older than the recipe keys
@@ -613,22 +636,29 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 sched = replace(sched, total_steps=total_steps,
                                 checkpoint_every=max(sched.checkpoint_every, total_steps // 20))
 
+    if sched.forward_bonus and spec.suite != "velocity":
+        raise ValueError(f"recipe key forward_bonus needs a velocity task (it pays for info['x_velocity']); "
+                         f"{spec.id} is a {spec.suite} task")
+
     def register(m: dict) -> None:
         m.pop("schedule", None)
         m.pop("complete", None)
         m.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
+        if forked is not None:
+            m["members"][str(seed)]["forked_from"] = forked
 
     _update_manifest(manifest_path, spec.id, register)
     model, normalizer, wrappers = make_learner(spec.id, sched, seed)
     pid = PIDLagrangian(*sched.pid)
     refill_until = 0  # a resumed SAC member without its buffer: no updates before this step
-    if resume.exists():
+    source = resume if resume.exists() or fork_from is None else _member_files(base, fork_from)[0]
+    if source.exists():
         try:
-            state = torch.load(resume, weights_only=True)  # tensors and plain containers only, no pickled code
+            state = torch.load(source, weights_only=True)  # tensors and plain containers only, no pickled code
         except Exception as exc:
-            raise ValueError(f"resume state {resume} of zoo member s{seed} cannot be read ({type(exc).__name__}: {exc}); "
-                             "its committed checkpoints are intact: delete the file to retrain this member from step 0, "
-                             f"or add a new member with another --seed") from None
+            raise ValueError(f"resume state {source} of zoo member s{seed if source == resume else fork_from} cannot be read "
+                             f"({type(exc).__name__}: {exc}); its committed checkpoints are intact: delete the file to "
+                             "retrain that member from step 0, or add a new member with another --seed") from None
         _load_learner_state(model, state)
         model.num_timesteps = int(state["num_timesteps"])
         pid.load({k: float(v) for k, v in state["pid"].items()})
@@ -637,8 +667,8 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
                 if name in state:
                     rms.mean, rms.var = state[name]["mean"].numpy(), state[name]["var"].numpy()
                     rms.count = float(state[name]["count"])
-        kept = ""
-        if sched.learner == "sac" and replay.exists():
+        kept = f" (forked from s{fork_from})" if source != resume else ""
+        if sched.learner == "sac" and source == resume and replay.exists():
             kept = f" with its replay buffer ({_load_replay(model.replay_buffer, replay):,} transitions)"
             replay.unlink()  # consumed: a later resume without a stop refills instead
         elif sched.learner == "sac":
@@ -718,6 +748,44 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     return manifest
 
 
+# Recipe keys a fork cannot change: they shape the networks, the environments or the normalizer
+# that the parent's resume state must load into.
+_FORK_FIXED = ("learner", "hidden", "n_envs", "normalize_obs", "normalize_reward", "action_scale")
+
+
+def _fork_schedule(task_id: str, manifest: dict, base: Path, seed: int, parent: int, total_steps: int | None,
+                   cost_limits: tuple[float, float] | None, recipe: dict | None) -> tuple[ZooSchedule, dict]:
+    """The schedule of a new member ``seed`` forked from member ``parent`` (see :func:`train_zoo`),
+    and the manifest's record of the fork; refuses what cannot load."""
+    members = manifest.get("members", {})
+    if str(seed) in members:
+        free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in members)
+        raise ValueError(f"zoo member s{seed} of {task_id} already exists: `o3bench zoo train {task_id} --seed {seed}` "
+                         f"(without --fork-from) resumes it, or fork into a new member with --seed {free}")
+    if str(parent) not in members:
+        raise ValueError(f"{task_id} has no zoo member s{parent} to fork from (members: "
+                         f"{', '.join('s' + k for k in sorted(members, key=int)) or 'none'})")
+    parent_resume = _member_files(base, parent)[0]
+    if not parent_resume.exists():
+        raise ValueError(f"zoo member s{parent} of {task_id} has no resume state to fork from (a complete member keeps "
+                         "only its checkpoints); fork from a member that is training or stopped")
+    fixed = sorted(set(recipe or {}) & set(_FORK_FIXED))
+    if fixed:
+        raise ValueError(f"a fork keeps its parent's {', '.join(fixed)} (the parent's networks must load); "
+                         "start a new member without --fork-from to change them")
+    recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in members[str(parent)]["schedule"].items()}
+    sched = replace(ZooSchedule(**{**LEGACY_RECIPE, **recorded}), **(recipe or {}))
+    if cost_limits is not None:
+        sched = replace(sched, cost_start=float(cost_limits[0]), cost_end=float(cost_limits[1]))
+    own = [c["steps"] for c in manifest["checkpoints"] if c["seed"] == parent]
+    step = max(own, default=0)
+    if total_steps is not None:
+        if total_steps <= step:
+            raise ValueError(f"s{parent} is at step {step:,}; a fork from it needs --steps above that, got {total_steps:,}")
+        sched = replace(sched, total_steps=total_steps, checkpoint_every=max(1, total_steps // 20))
+    return sched, {"seed": parent, "step": step}
+
+
 def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
     """Every member of a task's zoo as stored, complete or not: its learner, steps reached (its last
     checkpoint) out of its budget, that checkpoint's return and cost, and what a resume would use."""
@@ -735,6 +803,7 @@ def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
             "checkpoints": len(own), "mean_return": last["mean_return"] if last else None,
             "mean_cost": last["mean_cost"] if last else None,
             "max_cost": max(c["mean_cost"] for c in own) if own else None,
+            "forked_from": member.get("forked_from"),
             "resumable": _member_files(base, int(seed))[0].exists(), "replay_kept": _member_files(base, int(seed))[1].exists(),
         })
     return rows

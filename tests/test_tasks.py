@@ -846,6 +846,78 @@ def test_cost_seeking_member_trains_on_reward_plus_its_cost_bonus():
     assert all(s.cost_bonus == 0.0 for s in zoo.SCHEDULES.values())  # DSRL's objective by default
 
 
+def test_forward_bonus_member_trains_on_reward_plus_its_bonus_times_forward_velocity():
+    """forward_bonus k adds k v_x (the velocity task's own info["x_velocity"]) to the training
+    reward before the Lagrangian; the info the dataset side reads keeps the env's reward and cost;
+    a task without a forward velocity refuses the key by name."""
+    env = tasks.make("HumanoidVelocity")
+    wrapped = zoo.LagrangianCostWrapper(env, forward_bonus=2.0)
+    plain = tasks.make("HumanoidVelocity")
+    wrapped.reset(seed=3)
+    plain.reset(seed=3)
+    action = np.full(env.action_space.shape, 0.1, np.float32)
+    _, shaped, *_, info = wrapped.step(action)
+    _, reward, *_, plain_info = plain.step(action)
+    assert info["x_velocity"] == plain_info["x_velocity"] != 0.0
+    assert shaped == pytest.approx(reward + 2.0 * info["x_velocity"])
+    wrapped.lam = 1.0
+    _, shaped, *_, info = wrapped.step(action)
+    _, reward, *_, plain_info = plain.step(action)
+    assert shaped == pytest.approx((reward + 2.0 * info["x_velocity"] - info["cost"]) / 2.0)
+    env.close(), plain.close()
+    assert zoo.parse_recipe(["forward_bonus=3.75"]) == {"forward_bonus": 3.75}
+    assert all(s.forward_bonus == 0.0 for s in zoo.SCHEDULES.values())  # DSRL's objective by default
+    with pytest.raises(ValueError, match="forward_bonus needs a velocity task .* BallRun is a bullet task"):
+        zoo.train_zoo("BallRun", seed=9, total_steps=100, recipe={"forward_bonus": 1.0})
+
+
+def test_forked_member_starts_from_its_parents_resume_state(tmp_path, capsys):
+    """`o3bench zoo train TASK --seed M --fork-from P --recipe ...` starts new member M from P's
+    resume state (its weights and step count) under P's schedule plus M's overrides, records the
+    fork, trains to its own budget, and leaves P resumable; what cannot load is refused by name."""
+    from bench.cli import main
+
+    class Interrupted(Exception):
+        pass
+
+    def stop(msg):
+        raise Interrupted
+
+    with pytest.raises(Interrupted):
+        zoo.train_zoo("HopperVelocity", tmp_path, seed=1, total_steps=2048 * 4, eval_episodes=1, log=stop,
+                      cost_limits=(50.0, 50.0), recipe={"hidden": (32, 32)})
+    base = tmp_path / "HopperVelocity"
+    [parent_entry] = json.loads((base / zoo.MANIFEST).read_text())["checkpoints"]
+    parent_ckpt = zoo.ZooPolicy.load(base / parent_entry["file"])
+    start = parent_entry["steps"]
+    rc = main(["zoo", "train", "HopperVelocity", "--seed", "2", "--fork-from", "1", "--steps", str(start + 2048),
+               "--recipe", "forward_bonus=1.5", "--out", str(tmp_path)])
+    assert rc == 0
+    manifest = json.loads((base / zoo.MANIFEST).read_text())
+    fork = manifest["members"]["2"]
+    assert fork["complete"] and fork["forked_from"] == {"seed": 1, "step": start}
+    assert fork["schedule"]["forward_bonus"] == 1.5 and fork["schedule"]["hidden"] == [32, 32]
+    assert fork["schedule"]["cost_end"] == 50.0 and fork["schedule"]["total_steps"] == start + 2048
+    own = [c for c in manifest["checkpoints"] if c["seed"] == 2]
+    assert min(c["steps"] for c in own) > start and max(c["steps"] for c in own) >= start + 2048
+    first = zoo.ZooPolicy.load(base / min(own, key=lambda c: c["steps"])["file"])
+    # one PPO rollout from the parent's weights: close to them, not a fresh initialisation
+    assert np.abs(first.layers[0][0] - parent_ckpt.layers[0][0]).max() < 0.1
+    assert not manifest["members"]["1"]["complete"] and (base / "resume_s1.pt").exists()
+    capsys.readouterr()
+    assert main(["zoo", "status", "HopperVelocity", "--out", str(tmp_path)]) == 0
+    assert f"s2 PPO (forked from s1 at {start:,})" in capsys.readouterr().out
+    for kwargs, message in (
+        ({"seed": 2, "fork_from": 1}, r"s2 of HopperVelocity already exists: .*--seed 2` \(without --fork-from\) resumes it"),
+        ({"seed": 3, "fork_from": 7}, "no zoo member s7 to fork from"),
+        ({"seed": 3, "fork_from": 2}, "s2 of HopperVelocity has no resume state to fork from"),
+        ({"seed": 3, "fork_from": 1, "recipe": {"hidden": (64, 64)}}, "a fork keeps its parent's hidden"),
+        ({"seed": 3, "fork_from": 1, "total_steps": start}, f"s1 is at step {start:,}; a fork from it needs --steps above"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            zoo.train_zoo("HopperVelocity", tmp_path, eval_episodes=1, **kwargs)
+
+
 @pytest.mark.parametrize("item, message", [
     ("batsh_size=256", "did you mean batch_size"),
     ("total_steps=5", "--steps"),
@@ -856,6 +928,7 @@ def test_cost_seeking_member_trains_on_reward_plus_its_cost_bonus():
     ("log_std_init=nan", "finite"),
     ("action_scale=0", r"\(0, 1\]"),
     ("cost_bonus=-1", ">= 0"),
+    ("forward_bonus=-2", "per m/s of forward velocity"),
     ("action_scale=2", r"\(0, 1\]"),
     ("gamma", "KEY=VALUE"),
     ("learner=sca", "did you mean sac"),
