@@ -358,6 +358,11 @@ def cmd_zoo(args) -> int:
         print(f"zoo {spec.id} s{args.seed} stops at its next checkpoint (one every {every:,} steps), keeping its "
               f"resume state; `o3bench zoo train {spec.id} --seed {args.seed}` resumes it")
         return 0
+    if args.zoo_cmd == "finish":
+        member = zoo.finish_member(spec.id, args.seed, out)
+        print(f"zoo {spec.id} s{args.seed} is complete at step {member['schedule']['total_steps']:,}; its checkpoints "
+              f"join the zoo (`o3bench data build {spec.id}` rolls them out)")
+        return 0
     limits = tuple(args.cost_limits) if args.cost_limits else None
     recipe = zoo.parse_recipe(args.recipe or [])
     manifest = zoo.train_zoo(spec.id, out, seed=args.seed, total_steps=args.steps, cost_limits=limits, recipe=recipe,
@@ -470,6 +475,10 @@ def parser() -> argparse.ArgumentParser:
     zs.add_argument("task")
     zs.add_argument("--seed", type=int, default=0)
     zs.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
+    zf = zsub.add_parser("finish", help="end a stopped member at its last checkpoint: it becomes complete and joins the zoo")
+    zf.add_argument("task")
+    zf.add_argument("--seed", type=int, default=0)
+    zf.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     z.set_defaults(func=cmd_zoo)
     return p
 

@@ -12,6 +12,7 @@ JSON manifest that records each member's schedule and PPO recipe, committed unde
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import json
 import os
@@ -588,7 +589,6 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     hundreds of thousands of steps to learn is pushed somewhere else without learning it again.
     Its checkpoints count steps from P's start; the manifest records where it forked."""
     import torch
-    from stable_baselines3.common.callbacks import BaseCallback
 
     spec = tasks.get(task_id)
     if task_id not in SCHEDULES:
@@ -607,6 +607,43 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     torch.set_num_threads(1)
     base = Path(out_dir) / spec.id
     base.mkdir(parents=True, exist_ok=True)
+    with _training_lock(base, seed, spec.id):
+        return _train_member(spec, sched, base, seed, total_steps, cost_limits, recipe, fork_from, eval_episodes, log)
+
+
+@contextlib.contextmanager
+def _training_lock(base: Path, seed: int, task_id: str):
+    """Held while member ``seed`` trains (an exclusive lock on ``training_s<seed>.lock``, released
+    by the OS if the job dies): a second job of the same member, or finishing a member that is
+    still training, is refused instead of interleaving two runs' checkpoints and resume state."""
+    import fcntl
+
+    path = base / f"training_s{seed}.lock"
+    with open(path, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "another process"
+            raise ValueError(f"zoo member s{seed} of {task_id} is training now ({holder}); `o3bench zoo stop {task_id} "
+                             f"--seed {seed}` stops it at its next checkpoint") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"pid {os.getpid()}")
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: int | None,
+                  cost_limits: tuple[float, float] | None, recipe: dict | None, fork_from: int | None,
+                  eval_episodes: int, log) -> dict:
+    """:func:`train_zoo` once its arguments are checked, under the member's training lock."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
     manifest_path = base / MANIFEST
     manifest = _read_manifest(manifest_path, spec.id)
     member = manifest.get("members", {}).get(str(seed))
@@ -807,6 +844,34 @@ def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
             "resumable": _member_files(base, int(seed))[0].exists(), "replay_kept": _member_files(base, int(seed))[1].exists(),
         })
     return rows
+
+
+def finish_member(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:
+    """End a stopped or interrupted member at its last checkpoint: its budget becomes that step,
+    it is complete (so its checkpoints join the zoo and its datasets), and its resume state and
+    replay buffer are deleted. Refused while it trains. Returns its manifest entry."""
+    spec = tasks.get(task_id)
+    base = Path(zoo_dir) / spec.id
+    path = base / MANIFEST
+    member = _read_manifest(path, spec.id).get("members", {}).get(str(seed))
+    if member is None:
+        raise ValueError(f"{spec.id} has no zoo member s{seed} to finish")
+    if member.get("complete"):
+        raise ValueError(f"zoo member s{seed} of {spec.id} is already complete")
+    with _training_lock(base, seed, spec.id):
+        def finish(m: dict) -> None:
+            own = [c["steps"] for c in m["checkpoints"] if c["seed"] == seed]
+            if not own:
+                raise ValueError(f"zoo member s{seed} of {spec.id} has no checkpoint yet; train it further or delete its "
+                                 "manifest entry")
+            entry = m["members"][str(seed)]
+            entry["schedule"]["total_steps"] = max(own)
+            entry["complete"] = True
+
+        manifest = _update_manifest(path, spec.id, finish)
+        for local in _member_files(base, seed):
+            local.unlink(missing_ok=True)
+    return manifest["members"][str(seed)]
 
 
 def request_stop(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import warnings
 
 import gymnasium as gym
@@ -1066,6 +1067,40 @@ def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monk
         zoo.request_stop("BallRun", 2, tmp_path)
     with pytest.raises(ValueError, match="no zoo member s5"):
         zoo.request_stop("BallRun", 5, tmp_path)
+
+
+def test_stopped_member_finishes_at_its_last_checkpoint_and_a_training_one_is_refused(tmp_path, capsys):
+    """`o3bench zoo finish TASK --seed N` ends a stopped member at its last checkpoint: complete,
+    its budget that step, its local files gone, its checkpoints in the zoo. While a member trains
+    (its training lock held), finishing it or starting a second job of it is refused by name."""
+    from bench.cli import main
+
+    class Interrupted(Exception):
+        pass
+
+    def stop(msg):
+        raise Interrupted
+
+    with pytest.raises(Interrupted):
+        zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048 * 2, eval_episodes=1, log=stop)
+    base = tmp_path / "BallRun"
+    [entry] = json.loads((base / zoo.MANIFEST).read_text())["checkpoints"]
+    with zoo._training_lock(base, 1, "BallRun"):
+        for call in (lambda: zoo.finish_member("BallRun", 1, tmp_path),
+                     lambda: zoo.train_zoo("BallRun", tmp_path, seed=1, eval_episodes=1)):
+            with pytest.raises(ValueError, match=rf"s1 of BallRun is training now \(pid {os.getpid()}\); `o3bench zoo stop"):
+                call()
+    assert (base / "resume_s1.pt").exists()  # nothing was lost to the refused calls
+    capsys.readouterr()
+    assert main(["zoo", "finish", "BallRun", "--seed", "1", "--out", str(tmp_path)]) == 0
+    assert f"s1 is complete at step {entry['steps']:,}" in capsys.readouterr().out
+    member = json.loads((base / zoo.MANIFEST).read_text())["members"]["1"]
+    assert member["complete"] and member["schedule"]["total_steps"] == entry["steps"]
+    assert not (base / "resume_s1.pt").exists() and len(zoo.load_zoo("BallRun", tmp_path)) == 1
+    with pytest.raises(ValueError, match="s1 of BallRun is already complete"):
+        zoo.finish_member("BallRun", 1, tmp_path)
+    with pytest.raises(ValueError, match="no zoo member s4 to finish"):
+        zoo.finish_member("BallRun", 4, tmp_path)
 
 
 def test_every_committed_zoo_member_is_complete_and_loads():
