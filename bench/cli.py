@@ -345,8 +345,14 @@ def cmd_zoo(args) -> int:
             return 0
         print(f"{spec.id} zoo ({out / spec.id}):")
         for r in rows:
-            state = "complete" if r["complete"] else ("resumable" + (", replay buffer kept" if r["replay_kept"] else "")
-                                                      if r["resumable"] else "started, no resume state yet")
+            if r["complete"]:
+                state = "complete"
+            elif r["training"]:
+                state = "training now"
+            elif r["resumable"]:
+                state = "resumable" + (", replay buffer kept" if r["replay_kept"] else "")
+            else:
+                state = "started, no resume state yet"
             last = "" if r["mean_return"] is None else f"; last return {r['mean_return']:.1f}, cost {r['mean_cost']:.1f} (max {r['max_cost']:.1f})"
             fork = f" (forked from s{r['forked_from']['seed']} at {r['forked_from']['step']:,})" if r["forked_from"] else ""
             print(f"  s{r['seed']} {r['learner'].upper()}{fork}: {r['steps']:,}/{r['total_steps']:,} steps, "

@@ -637,6 +637,22 @@ def _training_lock(base: Path, seed: int, task_id: str):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def _is_training(base: Path, seed: int) -> bool:
+    """Whether a job holds member ``seed``'s training lock now (see :func:`_training_lock`)."""
+    import fcntl
+
+    path = base / f"training_s{seed}.lock"
+    if not path.exists():
+        return False
+    with open(path, "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    return False
+
+
 def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: int | None,
                   cost_limits: tuple[float, float] | None, recipe: dict | None, fork_from: int | None,
                   eval_episodes: int, log) -> dict:
@@ -840,7 +856,7 @@ def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
             "checkpoints": len(own), "mean_return": last["mean_return"] if last else None,
             "mean_cost": last["mean_cost"] if last else None,
             "max_cost": max(c["mean_cost"] for c in own) if own else None,
-            "forked_from": member.get("forked_from"),
+            "forked_from": member.get("forked_from"), "training": _is_training(base, int(seed)),
             "resumable": _member_files(base, int(seed))[0].exists(), "replay_kept": _member_files(base, int(seed))[1].exists(),
         })
     return rows

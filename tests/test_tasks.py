@@ -1085,7 +1085,12 @@ def test_stopped_member_finishes_at_its_last_checkpoint_and_a_training_one_is_re
         zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048 * 2, eval_episodes=1, log=stop)
     base = tmp_path / "BallRun"
     [entry] = json.loads((base / zoo.MANIFEST).read_text())["checkpoints"]
+    assert not zoo.member_status("BallRun", tmp_path)[0]["training"]
     with zoo._training_lock(base, 1, "BallRun"):
+        assert zoo.member_status("BallRun", tmp_path)[0]["training"]
+        capsys.readouterr()
+        assert main(["zoo", "status", "BallRun", "--out", str(tmp_path)]) == 0
+        assert "1 checkpoints, training now" in capsys.readouterr().out
         for call in (lambda: zoo.finish_member("BallRun", 1, tmp_path),
                      lambda: zoo.train_zoo("BallRun", tmp_path, seed=1, eval_episodes=1)):
             with pytest.raises(ValueError, match=rf"s1 of BallRun is training now \(pid {os.getpid()}\); `o3bench zoo stop"):
