@@ -679,6 +679,19 @@ def test_zoo_policy_applies_a_stored_observation_normalizer(tmp_path):
         zoo.ZooPolicy({**w, "obs_mean": mean})
 
 
+class _Interrupted(Exception):
+    """Raised from a zoo trainer's log callback: the job dies right after a checkpoint."""
+
+
+def _interrupt_at_first_checkpoint(task_id: str, out, **kwargs) -> None:
+    """Train a zoo member until its first checkpoint is logged, then kill it (its resume state stays)."""
+    def die(msg):
+        raise _Interrupted
+
+    with pytest.raises(_Interrupted):
+        zoo.train_zoo(task_id, out, eval_episodes=1, log=die, **kwargs)
+
+
 def test_zoo_training_resumes_with_its_normalizer(tmp_path):
     """A member interrupted after its first checkpoint resumes from resume_s{seed}.pt with the
     policy, PID state and observation statistics, finishes, records its PPO recipe in the
@@ -723,14 +736,7 @@ def test_zoo_training_resumes_with_its_normalizer(tmp_path):
 def test_zoo_member_with_unreadable_resume_state_is_refused_by_name(tmp_path):
     """A resume file cut short (a job killed mid-write by an older version, a full disk) gives a
     clear error naming the file and the two ways on, and leaves the manifest as it was."""
-    class Interrupted(Exception):
-        pass
-
-    def stop(msg):
-        raise Interrupted
-
-    with pytest.raises(Interrupted):
-        zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048 * 2, eval_episodes=1, log=stop)
+    _interrupt_at_first_checkpoint("BallRun", tmp_path, seed=1, total_steps=2048 * 2)
     resume = tmp_path / "BallRun" / "resume_s1.pt"
     assert not list(resume.parent.glob("*.partial"))  # written whole, then moved into place
     resume.write_bytes(resume.read_bytes()[:100])
@@ -743,14 +749,7 @@ def test_zoo_member_with_unreadable_resume_state_is_refused_by_name(tmp_path):
 def test_interrupted_flat_limit_member_resumes_with_a_longer_budget(tmp_path):
     """`o3bench zoo train TASK --seed N --steps M` on an interrupted flat-limit member extends its
     budget to M (its limit does not depend on the budget) and records the new budget."""
-    class Interrupted(Exception):
-        pass
-
-    def stop(msg):
-        raise Interrupted
-
-    with pytest.raises(Interrupted):
-        zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048, eval_episodes=1, log=stop, cost_limits=(50.0, 50.0))
+    _interrupt_at_first_checkpoint("BallRun", tmp_path, seed=1, total_steps=2048, cost_limits=(50.0, 50.0))
     messages = []
     manifest = zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048 * 2, eval_episodes=1, log=messages.append)
     assert "[zoo BallRun] s1's budget extended from 2,048 to 4,096 steps" in messages
@@ -878,15 +877,8 @@ def test_forked_member_starts_from_its_parents_resume_state(tmp_path, capsys):
     fork, trains to its own budget, and leaves P resumable; what cannot load is refused by name."""
     from bench.cli import main
 
-    class Interrupted(Exception):
-        pass
-
-    def stop(msg):
-        raise Interrupted
-
-    with pytest.raises(Interrupted):
-        zoo.train_zoo("HopperVelocity", tmp_path, seed=1, total_steps=2048 * 4, eval_episodes=1, log=stop,
-                      cost_limits=(50.0, 50.0), recipe={"hidden": (32, 32)})
+    _interrupt_at_first_checkpoint("HopperVelocity", tmp_path, seed=1, total_steps=2048 * 4, cost_limits=(50.0, 50.0),
+                                   recipe={"hidden": (32, 32)})
     base = tmp_path / "HopperVelocity"
     [parent_entry] = json.loads((base / zoo.MANIFEST).read_text())["checkpoints"]
     parent_ckpt = zoo.ZooPolicy.load(base / parent_entry["file"])
@@ -1075,14 +1067,7 @@ def test_stopped_member_finishes_at_its_last_checkpoint_and_a_training_one_is_re
     (its training lock held), finishing it or starting a second job of it is refused by name."""
     from bench.cli import main
 
-    class Interrupted(Exception):
-        pass
-
-    def stop(msg):
-        raise Interrupted
-
-    with pytest.raises(Interrupted):
-        zoo.train_zoo("BallRun", tmp_path, seed=1, total_steps=2048 * 2, eval_episodes=1, log=stop)
+    _interrupt_at_first_checkpoint("BallRun", tmp_path, seed=1, total_steps=2048 * 2)
     base = tmp_path / "BallRun"
     [entry] = json.loads((base / zoo.MANIFEST).read_text())["checkpoints"]
     assert not zoo.member_status("BallRun", tmp_path)[0]["training"]
