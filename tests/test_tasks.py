@@ -585,7 +585,8 @@ def test_zoo_rollout_keeps_actions_in_the_task_action_box():
     from tasks.datasets import builder
 
     env = tasks.make("HumanoidVelocity")
-    policy = zoo.load_zoo("HumanoidVelocity")[-1]
+    # a Gaussian (PPO) member: a SAC member squashes into the box itself (tested below)
+    policy = [p for p in zoo.load_zoo("HumanoidVelocity") if p.log_std is not None][-1]
     traj = builder.rollout(env, policy, seed=0, noise=1.0)
     assert np.abs(traj["actions"]).max() <= 0.4
     assert np.isclose(np.abs(traj["actions"]).max(), 0.4)  # the noise does reach the box's edge
