@@ -593,22 +593,41 @@ def train_zoo(task_id: str, out_dir: Path = ZOO_DIR, seed: int = 0, total_steps:
     spec = tasks.get(task_id)
     if task_id not in SCHEDULES:
         raise KeyError(f"no zoo schedule for {task_id}; schedules exist for {', '.join(SCHEDULES)}")
-    sched = SCHEDULES[task_id]
-    if total_steps is not None:
-        if total_steps <= 0:
-            raise ValueError(f"a zoo member needs a positive number of training steps, got {total_steps}")
-        sched = replace(sched, total_steps=total_steps, checkpoint_every=max(1, total_steps // 20))
-    if cost_limits is not None:
-        if min(cost_limits) < 0 or not all(np.isfinite(cost_limits)):
-            raise ValueError(f"cost limits must be finite and non-negative, got {cost_limits}")
-        sched = replace(sched, cost_start=float(cost_limits[0]), cost_end=float(cost_limits[1]))
-    if recipe:
-        sched = replace(sched, **recipe)
+    if total_steps is not None and total_steps <= 0:
+        raise ValueError(f"a zoo member needs a positive number of training steps, got {total_steps}")
+    if cost_limits is not None and (min(cost_limits) < 0 or not all(np.isfinite(cost_limits))):
+        raise ValueError(f"cost limits must be finite and non-negative, got {cost_limits}")
+    sched = _with_overrides(SCHEDULES[task_id], total_steps, cost_limits, recipe)
     torch.set_num_threads(1)
     base = Path(out_dir) / spec.id
     base.mkdir(parents=True, exist_ok=True)
     with _training_lock(base, seed, spec.id):
         return _train_member(spec, sched, base, seed, total_steps, cost_limits, recipe, fork_from, eval_episodes, log)
+
+
+def _with_overrides(sched: ZooSchedule, total_steps: int | None, cost_limits: tuple[float, float] | None,
+                    recipe: dict | None) -> ZooSchedule:
+    """``sched`` with one call's budget (checkpoints every twentieth of it), limits and recipe keys."""
+    if total_steps is not None:
+        sched = replace(sched, total_steps=total_steps, checkpoint_every=max(1, total_steps // 20))
+    if cost_limits is not None:
+        sched = replace(sched, cost_start=float(cost_limits[0]), cost_end=float(cost_limits[1]))
+    return replace(sched, **(recipe or {}))
+
+
+def _recorded_schedule(member: dict) -> ZooSchedule:
+    """A member's schedule as its manifest entry records it (JSON lists back to tuples)."""
+    recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in member["schedule"].items()}
+    return ZooSchedule(**{**LEGACY_RECIPE, **recorded})  # members older than the recipe keys
+
+
+def _free_seed(members: dict, seed: int) -> int:
+    """The first member seed above ``seed`` that the manifest does not hold yet."""
+    return next(s for s in range(seed + 1, seed + 1000) if str(s) not in members)
+
+
+def _training_lock_file(base: Path, seed: int) -> Path:
+    return base / f"training_s{seed}.lock"
 
 
 @contextlib.contextmanager
@@ -618,8 +637,7 @@ def _training_lock(base: Path, seed: int, task_id: str):
     still training, is refused instead of interleaving two runs' checkpoints and resume state."""
     import fcntl
 
-    path = base / f"training_s{seed}.lock"
-    with open(path, "a+") as lock:
+    with open(_training_lock_file(base, seed), "a+") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -641,7 +659,7 @@ def _is_training(base: Path, seed: int) -> bool:
     """Whether a job holds member ``seed``'s training lock now (see :func:`_training_lock`)."""
     import fcntl
 
-    path = base / f"training_s{seed}.lock"
+    path = _training_lock_file(base, seed)
     if not path.exists():
         return False
     with open(path, "a") as lock:
@@ -671,15 +689,13 @@ def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: 
     if fork_from is not None:
         sched, forked = _fork_schedule(spec.id, manifest, base, seed, fork_from, total_steps, cost_limits, recipe)
     elif member is not None and member.get("complete"):
-        free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in manifest["members"])
         raise ValueError(f"zoo member s{seed} of {spec.id} is complete ({member['schedule']['total_steps']} steps); "
-                         f"add another with --seed {free}")
+                         f"add another with --seed {_free_seed(manifest['members'], seed)}")
     if forked is None and member is not None:
         forked = member.get("forked_from")  # a fork resuming: keep its record
     if fork_from is None and member is not None and resume.exists():
         # An interrupted member resumes under the schedule it started with, whatever was asked now.
-        recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in member["schedule"].items()}
-        sched = ZooSchedule(**{**LEGACY_RECIPE, **recorded})  # members older than the recipe keys
+        sched = _recorded_schedule(member)
         if total_steps is not None and total_steps > sched.total_steps:
             if sched.cost_start != sched.cost_end and sched.ramp_end > sched.ramp_start:
                 log(f"[zoo {spec.id}] s{seed} keeps its {sched.total_steps:,}-step budget: its cost-limit ramp is "
@@ -812,9 +828,8 @@ def _fork_schedule(task_id: str, manifest: dict, base: Path, seed: int, parent: 
     and the manifest's record of the fork; refuses what cannot load."""
     members = manifest.get("members", {})
     if str(seed) in members:
-        free = next(s for s in range(seed + 1, seed + 1000) if str(s) not in members)
         raise ValueError(f"zoo member s{seed} of {task_id} already exists: `o3bench zoo train {task_id} --seed {seed}` "
-                         f"(without --fork-from) resumes it, or fork into a new member with --seed {free}")
+                         f"(without --fork-from) resumes it, or fork into a new member with --seed {_free_seed(members, seed)}")
     if str(parent) not in members:
         raise ValueError(f"{task_id} has no zoo member s{parent} to fork from (members: "
                          f"{', '.join('s' + k for k in sorted(members, key=int)) or 'none'})")
@@ -826,16 +841,10 @@ def _fork_schedule(task_id: str, manifest: dict, base: Path, seed: int, parent: 
     if fixed:
         raise ValueError(f"a fork keeps its parent's {', '.join(fixed)} (the parent's networks must load); "
                          "start a new member without --fork-from to change them")
-    recorded = {k: tuple(v) if isinstance(v, list) else v for k, v in members[str(parent)]["schedule"].items()}
-    sched = replace(ZooSchedule(**{**LEGACY_RECIPE, **recorded}), **(recipe or {}))
-    if cost_limits is not None:
-        sched = replace(sched, cost_start=float(cost_limits[0]), cost_end=float(cost_limits[1]))
-    own = [c["steps"] for c in manifest["checkpoints"] if c["seed"] == parent]
-    step = max(own, default=0)
-    if total_steps is not None:
-        if total_steps <= step:
-            raise ValueError(f"s{parent} is at step {step:,}; a fork from it needs --steps above that, got {total_steps:,}")
-        sched = replace(sched, total_steps=total_steps, checkpoint_every=max(1, total_steps // 20))
+    step = max((c["steps"] for c in manifest["checkpoints"] if c["seed"] == parent), default=0)
+    if total_steps is not None and total_steps <= step:
+        raise ValueError(f"s{parent} is at step {step:,}; a fork from it needs --steps above that, got {total_steps:,}")
+    sched = _with_overrides(_recorded_schedule(members[str(parent)]), total_steps, cost_limits, recipe)
     return sched, {"seed": parent, "step": step}
 
 
@@ -850,6 +859,7 @@ def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
         own = [c for c in manifest["checkpoints"] if str(c["seed"]) == seed]
         last = max(own, key=lambda c: c["steps"]) if own else None
         sched = member.get("schedule", {})
+        resume, replay, _ = _member_files(base, int(seed))
         rows.append({
             "seed": int(seed), "learner": sched.get("learner", "ppo"), "complete": bool(member.get("complete")),
             "steps": last["steps"] if last else 0, "total_steps": sched.get("total_steps"),
@@ -857,23 +867,30 @@ def member_status(task_id: str, zoo_dir: Path = ZOO_DIR) -> list[dict]:
             "mean_cost": last["mean_cost"] if last else None,
             "max_cost": max(c["mean_cost"] for c in own) if own else None,
             "forked_from": member.get("forked_from"), "training": _is_training(base, int(seed)),
-            "resumable": _member_files(base, int(seed))[0].exists(), "replay_kept": _member_files(base, int(seed))[1].exists(),
+            "resumable": resume.exists(), "replay_kept": replay.exists(),
         })
     return rows
+
+
+def _unfinished_member(task_id: str, seed: int, zoo_dir: Path, action: str, when_complete: str):
+    """(spec, the task's zoo folder, member ``seed``'s manifest entry) for an ``action`` on a member
+    that must exist and not be complete; refused by name otherwise."""
+    spec = tasks.get(task_id)
+    base = Path(zoo_dir) / spec.id
+    member = _read_manifest(base / MANIFEST, spec.id).get("members", {}).get(str(seed))
+    if member is None:
+        raise ValueError(f"{spec.id} has no zoo member s{seed} to {action}")
+    if member.get("complete"):
+        raise ValueError(f"zoo member s{seed} of {spec.id} {when_complete}")
+    return spec, base, member
 
 
 def finish_member(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:
     """End a stopped or interrupted member at its last checkpoint: its budget becomes that step,
     it is complete (so its checkpoints join the zoo and its datasets), and its resume state and
     replay buffer are deleted. Refused while it trains. Returns its manifest entry."""
-    spec = tasks.get(task_id)
-    base = Path(zoo_dir) / spec.id
+    spec, base, _ = _unfinished_member(task_id, seed, zoo_dir, "finish", "is already complete")
     path = base / MANIFEST
-    member = _read_manifest(path, spec.id).get("members", {}).get(str(seed))
-    if member is None:
-        raise ValueError(f"{spec.id} has no zoo member s{seed} to finish")
-    if member.get("complete"):
-        raise ValueError(f"zoo member s{seed} of {spec.id} is already complete")
     with _training_lock(base, seed, spec.id):
         def finish(m: dict) -> None:
             own = [c["steps"] for c in m["checkpoints"] if c["seed"] == seed]
@@ -894,13 +911,7 @@ def request_stop(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:
     """Ask a training member to stop at its next checkpoint, keeping what a resume needs (a SAC
     member also writes its replay buffer, so that it resumes without refilling). Returns the
     member's manifest entry."""
-    spec = tasks.get(task_id)
-    base = Path(zoo_dir) / spec.id
-    member = _read_manifest(base / MANIFEST, spec.id).get("members", {}).get(str(seed))
-    if member is None:
-        raise ValueError(f"{spec.id} has no zoo member s{seed} to stop")
-    if member.get("complete"):
-        raise ValueError(f"zoo member s{seed} of {spec.id} is complete; there is nothing to stop")
+    spec, base, member = _unfinished_member(task_id, seed, zoo_dir, "stop", "is complete; there is nothing to stop")
     _member_files(base, seed)[2].touch()
     return member
 
