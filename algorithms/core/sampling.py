@@ -15,7 +15,14 @@ class Batch:
     rewards: torch.Tensor
     costs: torch.Tensor
     next_obs: torch.Tensor
-    terminals: torch.Tensor  # 1.0 where the episode really ended; time-limit truncations bootstrap
+    terminals: torch.Tensor  # 1.0 where the episode really ended
+    timeouts: torch.Tensor | None = None  # 1.0 where a time limit cut the episode (algorithms.core.budget decides its use)
+
+    def not_done(self, time_limits: str) -> torch.Tensor:
+        """Continuation mask of the backup under ``time_limits`` (see ``algorithms.core.budget``)."""
+        from algorithms.core.budget import not_done
+
+        return not_done(self.terminals, self.timeouts, time_limits)
 
 
 class TransitionData:
@@ -29,6 +36,7 @@ class TransitionData:
         self.next_obs = torch.as_tensor(np.asarray(next_observations, dtype=np.float32))
         self.terminals = torch.as_tensor(np.asarray(terminals, dtype=np.float32))
         self.timeouts = np.asarray(timeouts, dtype=bool)
+        self.timeout_flags = torch.as_tensor(self.timeouts.astype(np.float32))
         self._terminal_flags = np.asarray(terminals, dtype=bool)
 
     @classmethod
@@ -61,6 +69,7 @@ class TransitionData:
         for name in ("obs", "actions", "rewards", "costs", "next_obs", "terminals"):
             setattr(out, name, getattr(self, name)[idx])
         out.timeouts = self.timeouts[idx.numpy()]
+        out.timeout_flags = self.timeout_flags[idx]
         out._terminal_flags = self._terminal_flags[idx.numpy()]
         return out
 
@@ -70,4 +79,4 @@ class TransitionData:
     def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
         idx = torch.randint(len(self), (batch_size,), generator=generator)
         return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.costs[idx], self.next_obs[idx],
-                     self.terminals[idx])
+                     self.terminals[idx], self.timeout_flags[idx])
