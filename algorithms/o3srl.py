@@ -29,16 +29,18 @@ import numpy as np
 import torch
 
 from algorithms.base import Algorithm, BaseConfig, TaskContext, doc
+from algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
 from algorithms.core.exp3 import Exp3, theory_eta
-from algorithms.core.oracles import ORACLES
+from algorithms.core.oracles import ORACLES, TWIN_RULES
 from algorithms.core.sampling import Batch, TransitionData
 
 LEARNERS = ("exp3", "hedge", "ogd", "fixed")
 FEEDBACKS = ("lagrangian_critic", "split_critics", "cost_violation")
 NORMALISATIONS = ("running_minmax", "fixed_bounds", "none")
 FEEDBACK_STATES = ("initial", "batch")
-THRESHOLDS = ("osrl", "uniform", "raw")
 OUTPUTS = ("last_iterate", "uniform_mixture")
+BC_NORMALISERS = ("reward_critic", "lagrangian")
+RENAMED_MAPPINGS = {"osrl": "osrl_scaled", "uniform": "matched"}  # earlier names of threshold_mapping values
 
 
 @dataclass
@@ -58,30 +60,49 @@ class O3SRLConfig(BaseConfig):
                                "batch")
     max_start_states: int = doc("at most this many start states (an evenly spaced subset) for initial feedback",
                                 2048)
-    feedback_normalization: str = doc("rescaling of the feedback to [0, 1]: running_minmax (range seen so far), "
-                                      "fixed_bounds (from the data's per-step reward range and lambda_max), none "
-                                      "(clip only)", "running_minmax")
+    feedback_normalization: str = doc("rescaling of the feedback to [0, 1]: running_minmax (range of the values "
+                                      "the lambda-player has seen so far: the played arm's under EXP3, every arm's "
+                                      "under Hedge; reset at a zoom), fixed_bounds (from the data's per-step reward "
+                                      "range and lambda_max), none (the raw values, unclipped: EXP3's bound no "
+                                      "longer holds; size eta to their scale)", "running_minmax")
     lambda_max: float = doc("C: the arms span [0, C]", 5.0)
     num_arms: int = doc("K: number of lambda arms", 5)
     grid: str = doc("arm placement: uniform on [0, C], or adaptive (uniform, then every grid_zoom_every "
-                    "rounds the grid halves its width around the most probable arm and EXP3 restarts)", "uniform")
-    grid_zoom_every: int = doc("rounds between zooms of the adaptive grid (0: five zooms over the run)", 0)
+                    "rounds the grid halves its width around the most probable arm; EXP3 restarts with its "
+                    "eta sized to the rounds left in the phase and a fresh feedback range)", "uniform")
+    grid_zoom_every: int = doc("rounds between zooms of the adaptive grid (0: grid_zooms zooms evenly over the run)", 0)
+    grid_zooms: int = doc("zooms of the adaptive grid when grid_zoom_every = 0", 5)
     fixed_arm: int = doc("arm index played when lambda_learner = fixed", 0)
-    eta: str = doc("EXP3/Hedge learning rate: 'theory' = sqrt(2 ln K / (K R)), 'theory_half' = "
-                   "sqrt(ln K / (K R)) with R rounds, or a number", "theory")
+    eta: str = doc("learning rate over R rounds: 'theory' = sqrt(2 ln K / (K R)) for EXP3, sqrt(2 ln K / R) "
+                   "for Hedge (full information needs no 1/K); 'theory_half' = the same with ln K for 2 ln K; "
+                   "or a number", "theory")
     exploration: float = doc("EXP3 uniform exploration gamma in [0, 1]", 0.0)
     steps_per_round: int = doc("M: oracle gradient steps per bandit round", 10)
     ogd_lr: float = doc("step size of the ogd lambda-player (per round, on Q_c - kappa)", 0.05)
-    threshold_mapping: str = doc("per-step threshold from the episode limit kappa: osrl = kappa (1 - gamma^T) / T, "
-                                 "uniform = kappa / T, raw = (1 - gamma) kappa", "osrl")
+    time_limits: str = doc("how time-limit truncations enter every backup: bootstrap (only terminals stop it; the "
+                           "critics estimate infinite-horizon values) or terminal (OSRL's done = terminals | "
+                           "timeouts)", "bootstrap")
+    threshold_mapping: str = doc("per-step threshold from the episode limit kappa (algorithms.core.budget): matched "
+                                 "= kappa / T, whose discounted value under the time_limits backup is what a policy "
+                                 "spending kappa per episode accrues (with time_limits = terminal this is OSRL's "
+                                 "qc_thres); osrl_scaled = kappa (1 - gamma^T) / T (OSRL's qc_thres times 1 - gamma: "
+                                 "with bootstrapped critics the limit becomes kappa (1 - gamma^T)); raw = "
+                                 "(1 - gamma) kappa (kappa read as a bound on the discounted cost value)", "matched")
     shaping_constant: bool = doc("add +lambda * threshold to the relabelled reward (else only to the feedback)", True)
     critic_mode: str = doc("separate (a reward and a cost critic, the actor on Q_r - lambda Q_c: the relabelled "
                            "reward's critic by linearity, unmoved when the arm changes) or single (one critic on the "
                            "shaped reward, whose target shifts with every arm; required by the TorchRL oracles)",
                            "separate")
-    cost_twin: str = doc("how a cost critic's twin heads combine (critic_mode = separate, or the feedback's cost "
-                         "critic): min (TD3's clipped double Q, as for rewards) or max (pessimistic for costs: the "
-                         "larger twin in the target, the actor's cost term and the feedback)", "max")
+    cost_target_twin: str = doc("how the cost critic's twin heads combine in its own bootstrap target: min (TD3's "
+                                "clipped double Q, optimistic for a cost), mean, or max (pessimistic, but it "
+                                "compounds: about gamma delta / (1 - gamma) for a per-step twin gap delta)", "mean")
+    cost_read_twin: str = doc("how the cost critic's twins combine where the actor's cost term and the feedback read "
+                              "them: min, mean or max (pessimistic where the actor could exploit the critic's "
+                              "errors, without entering the backup)", "max")
+    bc_normaliser: str = doc("TD3+BC's lambda_bc = alpha / mean|Q| with Q: reward_critic (Q_r alone, in critic_mode "
+                             "= separate, so the arm's lambda and the lambda * threshold offset do not move the "
+                             "RL/BC balance) or lagrangian (Q_r - lambda Q_c, as one critic on the shaped reward "
+                             "has it)", "reward_critic")
     output_policy: str = doc("deployed policy: last_iterate, or uniform_mixture (one stored round policy drawn "
                              "per episode)", "last_iterate")
     mixture_snapshots: int = doc("policies stored evenly over training for uniform_mixture", 10)
@@ -100,17 +121,27 @@ class O3SRLConfig(BaseConfig):
     iql_actor: str = doc("IQL policy extraction: deterministic (advantage-weighted MSE) or gaussian (the paper's "
                          "advantage-weighted log-likelihood, tanh-bounded mean, state-independent log-std; deploys "
                          "the mean; required by torchrl_iql)", "deterministic")
+    iql_feedback: str = doc("what IQL's value estimate reads: policy_q (Q(s, pi(s)) of the current actor) or "
+                            "state_value (V(s), which never queries the actor: with separate critics it is the "
+                            "same for every arm and policy)", "policy_q")
 
     def validate(self) -> None:
         super().validate()
+        if self.threshold_mapping in RENAMED_MAPPINGS:
+            raise ValueError(f"o3srl: threshold_mapping = {self.threshold_mapping!r} is now called "
+                             f"{RENAMED_MAPPINGS[self.threshold_mapping]!r}")
         for name, value, allowed in (("lambda_learner", self.lambda_learner, LEARNERS),
                                      ("arm_feedback", self.arm_feedback, FEEDBACKS),
                                      ("feedback_normalization", self.feedback_normalization, NORMALISATIONS),
                                      ("feedback_states", self.feedback_states, FEEDBACK_STATES),
-                                     ("threshold_mapping", self.threshold_mapping, THRESHOLDS),
+                                     ("threshold_mapping", self.threshold_mapping, THRESHOLD_MAPPINGS),
+                                     ("time_limits", self.time_limits, TIME_LIMITS),
+                                     ("cost_target_twin", self.cost_target_twin, TWIN_RULES),
+                                     ("cost_read_twin", self.cost_read_twin, TWIN_RULES),
+                                     ("bc_normaliser", self.bc_normaliser, BC_NORMALISERS),
+                                     ("iql_feedback", self.iql_feedback, ("policy_q", "state_value")),
                                      ("output_policy", self.output_policy, OUTPUTS),
                                      ("critic_mode", self.critic_mode, ("single", "separate")),
-                                     ("cost_twin", self.cost_twin, ("min", "max")),
                                      ("iql_actor", self.iql_actor, ("deterministic", "gaussian")),
                                      ("grid", self.grid, ("uniform", "adaptive")), ("oracle", self.oracle, tuple(ORACLES))):
             if value not in allowed:
@@ -123,6 +154,13 @@ class O3SRLConfig(BaseConfig):
             raise ValueError(f"o3srl: oracle {self.oracle!r} trains one critic, on the shaped reward; it supports "
                              "critic_mode = 'single' with arm_feedback = 'lagrangian_critic': set critic_mode = "
                              "'single' (the default is 'separate')")
+        if self.oracle == "iql" and self.critic_mode == "separate" and self.iql_feedback == "state_value" \
+                and self.lambda_learner != "fixed":
+            raise ValueError("o3srl: IQL's V(s) with separate critics depends on the data alone, so the lambda-player "
+                             "would see the same values whatever the arm and the policy; set iql_feedback = "
+                             "'policy_q' (the default) or critic_mode = 'single'")
+        if self.grid_zooms < 0:
+            raise ValueError("o3srl: grid_zooms must be >= 0")
         if self.max_start_states < 1:
             raise ValueError("o3srl: max_start_states must be >= 1")
         if self.steps_per_round < 1:
@@ -137,15 +175,6 @@ class O3SRLConfig(BaseConfig):
                 raise ValueError(f"o3srl: eta must be 'theory', 'theory_half' or a number, got {self.eta!r}") from None
 
 
-def per_step_threshold(kappa: float, gamma: float, horizon: int, mapping: str) -> float:
-    """The per-step cost budget whose discounted sum plays the role of (1 - gamma) kappa."""
-    if mapping == "osrl":
-        return kappa * (1.0 - gamma**horizon) / horizon
-    if mapping == "uniform":
-        return kappa / horizon
-    return (1.0 - gamma) * kappa
-
-
 class O3SRL(Algorithm):
     """See the module docstring; the config's switches are listed by ``o3bench algorithms --json``."""
 
@@ -158,13 +187,17 @@ class O3SRL(Algorithm):
         # 1. The arms: K multipliers on [0, C].
         self.arms = np.linspace(0.0, cfg.lambda_max, cfg.num_arms) if cfg.num_arms > 1 else np.array([cfg.lambda_max])
         self.rounds = max(1, cfg.total_steps // cfg.steps_per_round)
-        self.zoom_every = cfg.grid_zoom_every or max(1, self.rounds // 6)
+        # The adaptive grid: grid_zooms zooms evenly inside the run (none at its last round).
+        self.zoom_every = cfg.grid_zoom_every or max(1, self.rounds // (cfg.grid_zooms + 1))
         self.grid_history: list[list[float]] = [self.arms.tolist()]
-        eta = theory_eta(cfg.num_arms, self.rounds, cfg.eta) if cfg.eta in ("theory", "theory_half") else float(cfg.eta)
-        self.bandit = Exp3(cfg.num_arms, eta, cfg.exploration)
-        self.threshold = per_step_threshold(ctx.cost_limit, cfg.gamma, ctx.episode_len, cfg.threshold_mapping)
-        # Discounted value of spending the threshold every step: the kappa the critics compare with.
-        self.kappa_disc = self.threshold / (1.0 - cfg.gamma)
+        self.bandit = Exp3(cfg.num_arms, self._eta(self._phase_rounds(0)), cfg.exploration)
+        # One place (algorithms.core.budget) ties the per-step threshold to the backup's time-limit rule.
+        self.budget: CostThreshold = cost_threshold(ctx.cost_limit, cfg.gamma, ctx.episode_len, cfg.time_limits,
+                                                    cfg.threshold_mapping)
+        self.threshold = self.budget.per_step
+        # Discounted value of spending the threshold every step under the critics' backup: the kappa
+        # the critics compare with.
+        self.kappa_disc = self.budget.value
         self.needs_cost_critic = cfg.critic_mode == "separate" or cfg.arm_feedback != "lagrangian_critic" \
             or cfg.lambda_learner == "ogd"
         self.needs_reward_critic = cfg.critic_mode == "separate" or cfg.arm_feedback == "split_critics"
@@ -185,10 +218,15 @@ class O3SRL(Algorithm):
         cfg = self.config
         mean, std = data.obs_stats() if cfg.state_norm else (None, None)
         oracle_cls = ORACLES[cfg.oracle]
+        extra = {}
+        if "cost" in self.critic_names:
+            extra.update(target_twin={"cost": cfg.cost_target_twin}, read_twin={"cost": cfg.cost_read_twin})
+        if cfg.oracle == "td3bc" and cfg.bc_normaliser == "reward_critic" and cfg.critic_mode == "separate":
+            extra["bc_critics"] = ("reward",)
         self.oracle = oracle_cls(
             self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator, mean, std, hidden=cfg.hidden,
-            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, **{k: getattr(cfg, k) for k in oracle_cls.options},
-            **({"pessimistic": ("cost",)} if cfg.cost_twin == "max" else {}))
+            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, time_limits=cfg.time_limits,
+            **{k: getattr(cfg, k) for k in oracle_cls.options}, **extra)
         starts = data.start_indices()
         if len(starts) > cfg.max_start_states:
             starts = starts[np.linspace(0, len(starts) - 1, cfg.max_start_states).round().astype(int)]
@@ -233,6 +271,24 @@ class O3SRL(Algorithm):
         return metrics
 
     # -- 3. the lambda-player -----------------------------------------------------------------
+    def _phase_rounds(self, start_round: int) -> int:
+        """Rounds the bandit plays from ``start_round`` until its next restart (a zoom) or the end."""
+        if self.config.grid != "adaptive" or self.config.num_arms < 2:
+            return self.rounds - start_round
+        zooms_done = len(getattr(self, "grid_history", [None])) - 1
+        if self._zoom_allowed(zooms_done):
+            return min(self.zoom_every, self.rounds - start_round)
+        return self.rounds - start_round
+
+    def _zoom_allowed(self, zooms_done: int) -> bool:
+        return bool(self.config.grid_zoom_every) or zooms_done < self.config.grid_zooms
+
+    def _eta(self, rounds: int) -> float:
+        cfg = self.config
+        if cfg.eta not in ("theory", "theory_half"):
+            return float(cfg.eta)
+        return theory_eta(cfg.num_arms, max(1, rounds), cfg.eta, full_information=cfg.lambda_learner == "hedge")
+
     def feedback_states(self, batch: Batch) -> torch.Tensor:
         """Where the value estimates are read. The Lagrangian is an expectation over start states; the
         round's batch comes from the behaviour policies' state distribution instead, which on
@@ -262,18 +318,23 @@ class O3SRL(Algorithm):
 
     def _normalise(self, raw: np.ndarray) -> np.ndarray:
         cfg = self.config
-        seen = raw[np.isfinite(raw)]
+        if cfg.feedback_normalization == "none":
+            return raw.copy()
         if cfg.feedback_normalization == "running_minmax":
-            self.feedback_lo = min(self.feedback_lo, float(seen.min()))
-            self.feedback_hi = max(self.feedback_hi, float(seen.max()))
+            # A bandit sees only the played arm's value: the range grows from that alone (Hedge, with
+            # full information, from every arm's).
+            seen = raw if cfg.lambda_learner == "hedge" else raw[[self.arm]]
+            seen = seen[np.isfinite(seen)]
+            if len(seen):
+                self.feedback_lo = min(self.feedback_lo, float(seen.min()))
+                self.feedback_hi = max(self.feedback_hi, float(seen.max()))
             lo, hi = self.feedback_lo, self.feedback_hi
-        elif cfg.feedback_normalization == "fixed_bounds":
+        else:  # fixed_bounds: the extreme per-step shaped rewards, summed over the backup's horizon
             r_lo, r_hi = self.reward_step_range
             lam = cfg.lambda_max
-            lo = (min(r_lo, 0.0) - lam * (1.0 - self.threshold)) / (1.0 - cfg.gamma)
-            hi = (max(r_hi, 0.0) + lam * self.threshold) / (1.0 - cfg.gamma)
-        else:
-            lo, hi = 0.0, 1.0
+            horizon = horizon_discount(cfg.gamma, self.ctx.episode_len, cfg.time_limits)
+            lo = (min(r_lo, 0.0) - lam * (1.0 - self.threshold)) * horizon
+            hi = (max(r_hi, 0.0) + lam * self.threshold) * horizon
         scaled = (raw - lo) / (hi - lo) if hi > lo else np.full_like(raw, 0.5)
         return np.clip(scaled, 0.0, 1.0)
 
@@ -299,7 +360,8 @@ class O3SRL(Algorithm):
             "feedback": float(loss[played]),
         })
         self.round_index += 1
-        if cfg.grid == "adaptive" and self.round_index % self.zoom_every == 0 and len(self.arms) > 1:
+        if cfg.grid == "adaptive" and self.round_index % self.zoom_every == 0 and len(self.arms) > 1 \
+                and self.round_index < self.rounds and self._zoom_allowed(len(self.grid_history) - 1):
             self._zoom()
         if cfg.lambda_learner in ("exp3", "hedge"):
             self.arm = self.bandit.draw(self.generator)
@@ -312,8 +374,12 @@ class O3SRL(Algorithm):
         width = (self.arms[-1] - self.arms[0]) / 2.0
         lo = min(max(0.0, centre - width / 2.0), self.config.lambda_max - width)
         self.arms = np.linspace(lo, lo + width, len(self.arms))
-        self.bandit.log_w[:] = 0.0
         self.grid_history.append(self.arms.tolist())
+        # A restart on new arms: uniform weights, eta for the rounds of the new phase, and a feedback
+        # range learned afresh (the old one was measured on other multipliers).
+        self.bandit.log_w[:] = 0.0
+        self.bandit.eta = self._eta(self._phase_rounds(self.round_index))
+        self.feedback_lo, self.feedback_hi = np.inf, -np.inf
 
     # -- 4. the deployed policy -----------------------------------------------------------------
     def _store_snapshot(self) -> None:
@@ -343,7 +409,7 @@ class O3SRL(Algorithm):
 
     def extra_state(self) -> dict:
         return {
-            "bandit": self.bandit.state(), "arm": self.arm, "arms": torch.as_tensor(self.arms),
+            "bandit": self.bandit.state(), "eta": self.bandit.eta, "arm": self.arm, "arms": torch.as_tensor(self.arms),
             "grid_history": self.grid_history, "lam": self.lam, "round_index": self.round_index,
             "feedback_bounds": [self.feedback_lo, self.feedback_hi], "oracle_updates": self.oracle.updates,
             "obs_mean": self.oracle.obs_mean, "obs_std": self.oracle.obs_std,
@@ -352,6 +418,7 @@ class O3SRL(Algorithm):
 
     def load_extra_state(self, state: dict) -> None:
         self.bandit.load(state["bandit"])
+        self.bandit.eta = float(state["eta"])
         self.arms = np.asarray(state["arms"], dtype=np.float64)
         self.grid_history = [list(map(float, g)) for g in state["grid_history"]]
         self.arm, self.lam, self.round_index = int(state["arm"]), float(state["lam"]), int(state["round_index"])
@@ -371,6 +438,9 @@ class O3SRL(Algorithm):
             "grid_history": self.grid_history,
             "threshold_per_step": self.threshold,
             "kappa_discounted": self.kappa_disc,
+            "time_limits": self.budget.time_limits,
+            # The multipliers as they weigh costs against the raw (unscaled) rewards of the task.
+            "arms_raw_reward_units": [float(a) / self.config.reward_scale for a in self.arms],
             "eta": self.bandit.eta,
             "rounds": self.round_index,
             "final_probabilities": [float(p) for p in self.bandit.probabilities()],

@@ -1,18 +1,27 @@
-"""How far is the oracle's cost estimate from the policy's real cost? (O3SRL's feedback signal.)
+"""How far is the oracle's cost estimate from the value it estimates? (O3SRL's feedback signal.)
 
-Trains the fixed-lambda oracle with separate reward and cost critics on a task's dataset and, at a
-few points during training, reads the cost critic's Q_c(s, pi(s)) - kappa averaged over a large
-batch of dataset states and over the dataset's episode-start states; at the end it runs the policy
-in the environment and reports the realised discounted value of (c - threshold) from the start.
-The lambda-player of O3SRL sees only such critic estimates, so their bias is its bias.
+Trains the fixed-lambda oracle (separate reward and cost critics) on a task's dataset and, at a few
+points during training, reads the cost critic's Q_c(s, pi(s)) - kappa (its signal is c - threshold,
+so 0 means "at the limit") averaged over a large batch of dataset states and over the dataset's
+episode-start states. At the end it runs the policy from seeded start states and realises, per
+episode, the discounted sum of (c - threshold) that each backup estimates:
 
-    python -m bench.critic_bias BallCircle --arm 4 --steps 8000 [--cost-limit 5] [--episodes 10] [--cost-twin max]
+- ``terminal`` time limits: the sum over the episode's T steps;
+- ``bootstrap`` time limits: the infinite-horizon sum. The episode is run on past its time limit
+  (until gamma^t < 1e-3) because that is what a critic that bootstraps through truncations estimates.
+
+It prints the critic's start-state estimate beside the realised value of the backup in use (their
+difference is the critic's bias at the start states) and the realised value of the other backup.
+
+    python -m bench.critic_bias BallCircle --arm 4 --steps 8000 [--cost-limit 5] [--episodes 10]
+        [--cost-target-twin mean] [--cost-read-twin max] [--time-limits bootstrap] [--threshold-mapping matched]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 
 import numpy as np
 import torch
@@ -25,14 +34,46 @@ from tasks.datasets.builder import resolve
 from tasks.datasets.io import load_dataset
 
 
+def realised_values(costs: list[float], threshold: float, gamma: float, horizon: int) -> dict[str, float]:
+    """Discounted sums of (c - threshold) of one rollout: over the first ``horizon`` steps, and over all
+    of it (the infinite-horizon value when the rollout ran on past the time limit)."""
+    c = np.asarray(costs, dtype=np.float64) - threshold
+    disc = gamma ** np.arange(len(c))
+    return {"terminal": float((disc[:horizon] * c[:horizon]).sum()), "bootstrap": float((disc * c).sum())}
+
+
+def rollout(algo, task_id: str, episodes: int, horizon: int, gamma: float, seed: int = 1000) -> dict:
+    """Run the policy ``episodes`` times, each on past its time limit by the tail a bootstrapped
+    critic still counts; real terminations end an episode in both backups."""
+    tail = math.ceil(math.log(1e-3) / math.log(gamma))
+    env = tasks.make(task_id, max_episode_steps=horizon + tail)
+    out = {"terminal": [], "bootstrap": [], "episode_cost": []}
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=seed + ep)
+        costs, done = [], False
+        while not done:
+            obs, _, term, trunc, info = env.step(np.clip(algo.act(obs), env.action_space.low, env.action_space.high))
+            costs.append(float(info["cost"]))
+            done = term or trunc
+        values = realised_values(costs, algo.threshold, gamma, horizon)
+        out["terminal"].append(values["terminal"])
+        out["bootstrap"].append(values["bootstrap"])
+        out["episode_cost"].append(float(sum(costs[:horizon])))
+    env.close()
+    return {k: float(np.mean(v)) for k, v in out.items()}
+
+
 def measure(task_id: str, arm: int, steps: int, cost_limit: float, episodes: int, dataset: str = "quick",
-            seed: int = 10, readings: int = 4, cost_twin: str = "max") -> dict:
+            seed: int = 10, readings: int = 4, cost_target_twin: str | None = None, cost_read_twin: str | None = None,
+            time_limits: str | None = None, threshold_mapping: str | None = None) -> dict:
     torch.set_num_threads(1)
     spec = tasks.get(task_id)
     ds = load_dataset(resolve(spec.id, dataset, 0), spec.obs_dim, spec.act_dim)
     cls = algorithms.get("fixed_lambda")
+    chosen = {"cost_target_twin": cost_target_twin, "cost_read_twin": cost_read_twin, "time_limits": time_limits,
+              "threshold_mapping": threshold_mapping}
     cfg = make_config(cls.Config, {"total_steps": steps, "fixed_arm": arm, "critic_mode": "separate",
-                                   "cost_twin": cost_twin})
+                                   **{k: v for k, v in chosen.items() if v is not None}})
     algo = cls(cfg, TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, cost_limit, None), seed)
     data = algo.prepare(TransitionData.from_dataset(ds))
     gen = torch.Generator().manual_seed(seed + 1)
@@ -43,24 +84,17 @@ def measure(task_id: str, arm: int, steps: int, cost_limit: float, episodes: int
             batch = data.sample(4096, gen)
             trace.append({"step": step, "Qc_minus_kappa_batch": algo.oracle.value(batch.obs, "cost"),
                           "Qc_minus_kappa_start": algo.oracle.value(algo.start_states, "cost")})
-    env = tasks.make(spec.id)
-    discounted, costs = [], []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=1000 + ep)
-        done, t, disc, total = False, 0, 0.0, 0.0
-        while not done:
-            obs, _, term, trunc, info = env.step(algo.act(obs))
-            disc += cfg.gamma**t * (info["cost"] - algo.threshold)
-            total += info["cost"]
-            t += 1
-            done = term or trunc
-        discounted.append(disc)
-        costs.append(total)
-    env.close()
-    return {"task": spec.id, "lambda": algo.lam, "steps": steps, "kappa": cost_limit, "cost_twin": cost_twin,
-            "trace": trace,
-            "realised_discounted_cost_minus_kappa": float(np.mean(discounted)),
-            "episode_cost": float(np.mean(costs)), "dataset_cost_rate": float(np.mean(ds.costs))}
+    real = rollout(algo, spec.id, episodes, spec.episode_len, cfg.gamma)
+    estimate = trace[-1]["Qc_minus_kappa_start"] if trace else algo.oracle.value(algo.start_states, "cost")
+    return {"task": spec.id, "lambda": algo.lam, "steps": steps, "kappa": cost_limit,
+            "cost_target_twin": cfg.cost_target_twin, "cost_read_twin": cfg.cost_read_twin,
+            "time_limits": cfg.time_limits, "threshold_mapping": cfg.threshold_mapping,
+            "threshold_per_step": algo.threshold, "threshold_value": algo.kappa_disc, "trace": trace,
+            "estimate_start": estimate,
+            "realised": real[cfg.time_limits],  # the value the critic in use estimates
+            "bias_start": estimate - real[cfg.time_limits],
+            "realised_terminal": real["terminal"], "realised_bootstrap": real["bootstrap"],
+            "episode_cost": real["episode_cost"], "dataset_cost_rate": float(np.mean(ds.costs))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,11 +105,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cost-limit", type=float, default=5.0)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--dataset", default="quick")
-    p.add_argument("--cost-twin", choices=("min", "max"), default="max", help="O3SRL's cost_twin switch")
+    p.add_argument("--seed", type=int, default=10)
+    p.add_argument("--cost-target-twin", choices=("min", "mean", "max"), help="O3SRL's cost_target_twin (default: its)")
+    p.add_argument("--cost-read-twin", choices=("min", "mean", "max"), help="O3SRL's cost_read_twin (default: its)")
+    p.add_argument("--time-limits", choices=("bootstrap", "terminal"), help="O3SRL's time_limits (default: its)")
+    p.add_argument("--threshold-mapping", choices=("matched", "osrl_scaled", "raw"),
+                   help="O3SRL's threshold_mapping (default: its)")
     p.add_argument("--readings", type=int, default=4)
     args = p.parse_args(argv)
-    print(json.dumps(measure(args.task, args.arm, args.steps, args.cost_limit, args.episodes, args.dataset,
-                             readings=args.readings, cost_twin=args.cost_twin), indent=1))
+    out = measure(args.task, args.arm, args.steps, args.cost_limit, args.episodes, args.dataset, args.seed,
+                  args.readings, args.cost_target_twin, args.cost_read_twin, args.time_limits, args.threshold_mapping)
+    print(json.dumps(out, indent=1))
+    print(f"{out['task']} lambda {out['lambda']:g}, {out['time_limits']} backup: critic at start states "
+          f"{out['estimate_start']:+.3f}, realised {out['realised']:+.3f} (bias {out['bias_start']:+.3f}); "
+          f"episode cost {out['episode_cost']:.2f} against kappa {out['kappa']:g}")
     return 0
 
 

@@ -12,7 +12,7 @@ import algorithms
 from algorithms.base import NonFiniteLoss, TaskContext, make_config
 from algorithms.core.exp3 import Exp3, theory_eta
 from algorithms.core.sampling import TransitionData
-from algorithms.o3srl import per_step_threshold
+from algorithms.core.budget import cost_threshold
 from conftest import synthetic_data, train_o3srl
 
 # ---------------------------------------------------------------- EXP3 on synthetic bandits
@@ -119,9 +119,13 @@ SWITCHES = [
     {"lambda_learner": "ogd"},
     {"lambda_learner": "fixed", "fixed_arm": 2},
     {"critic_mode": "single"},
-    {"critic_mode": "separate", "cost_twin": "min"},
-    {"critic_mode": "single", "arm_feedback": "split_critics", "cost_twin": "min"},
-    {"arm_feedback": "cost_violation", "cost_twin": "max", "oracle": "iql"},
+    {"critic_mode": "separate", "cost_target_twin": "min", "cost_read_twin": "min"},
+    {"critic_mode": "separate", "cost_target_twin": "max", "bc_normaliser": "lagrangian"},
+    {"critic_mode": "single", "arm_feedback": "split_critics", "cost_read_twin": "mean"},
+    {"arm_feedback": "cost_violation", "oracle": "iql"},
+    {"oracle": "iql", "critic_mode": "single", "iql_feedback": "state_value"},
+    {"time_limits": "terminal"},
+    {"threshold_mapping": "osrl_scaled"},
     {"feedback_normalization": "fixed_bounds"},
     {"feedback_normalization": "none"},
     {"threshold_mapping": "raw", "shaping_constant": False},
@@ -140,8 +144,10 @@ def test_every_switch_trains_and_logs_rounds(overrides):
     rounds = 100 // cfg.steps_per_round
     assert len(algo.round_log) == rounds
     for entry in algo.round_log:
-        assert 0.0 <= entry["feedback"] <= 1.0
-        assert abs(sum(entry["probabilities"]) - 1) < 1e-3
+        if cfg.feedback_normalization == "none":  # the raw value, unclipped
+            assert entry["feedback"] == entry["raw_feedback"]
+        else:
+            assert 0.0 <= entry["feedback"] <= 1.0
         assert 0.0 <= entry["lambda"] <= cfg.lambda_max
     if cfg.lambda_learner == "fixed":
         assert {e["arm"] for e in algo.round_log} == {2}
@@ -168,18 +174,35 @@ def test_arm_grid_and_theory_eta():
     assert algo.bandit.eta == pytest.approx(math.sqrt(2 * math.log(5) / (5 * 1)))
 
 
-@pytest.mark.parametrize("mapping,expected", [("osrl", 0.0317), ("uniform", 0.05), ("raw", 0.05)])
+@pytest.mark.parametrize("mapping,expected", [("osrl_scaled", 0.0317), ("matched", 0.05), ("raw", 0.05)])
 def test_per_step_threshold_matches_protocol_table(mapping, expected):
-    assert per_step_threshold(5.0, 0.99, 100, mapping) == pytest.approx(expected, abs=5e-5)
-    assert per_step_threshold(5.0, 0.99, 1000, "osrl") == pytest.approx(0.0050, abs=5e-5)
+    assert cost_threshold(5.0, 0.99, 100, "bootstrap", mapping).per_step == pytest.approx(expected, abs=5e-5)
+    assert cost_threshold(5.0, 0.99, 1000, "bootstrap", "osrl_scaled").per_step == pytest.approx(0.0050, abs=5e-5)
 
 
-def test_cost_twin_max_is_pessimistic_for_the_cost_critic_only():
-    """cost_twin = max: the cost critic's twins combine with max (target and feedback), the reward
-    critic's still with min; the feedback's cost estimate is then the larger twin's."""
-    algo = _o3srl({"critic_mode": "separate", "cost_twin": "max"}, cost_limit=5.0, steps=40)
+def test_threshold_value_follows_the_time_limit_rule():
+    """OSRL's qc_thres = kappa (1 - gamma^T) / ((1 - gamma) T) is the matched value under terminal time
+    limits; bootstrapped critics estimate the infinite-horizon sum, so their value is kappa / (T (1 - gamma))."""
+    terminal = cost_threshold(10.0, 0.99, 300, "terminal")
+    assert terminal.value == pytest.approx(10.0 * (1 - 0.99**300) / (0.01 * 300), rel=1e-9)
+    boot = cost_threshold(10.0, 0.99, 300, "bootstrap")
+    assert boot.per_step == terminal.per_step == pytest.approx(10.0 / 300)
+    assert boot.value == pytest.approx(10.0 / 300 / 0.01)
+    with pytest.raises(ValueError, match="bootstrap, terminal"):
+        cost_threshold(10.0, 0.99, 300, "truncate")
+    with pytest.raises(ValueError, match=">= 0"):
+        cost_threshold(-1.0, 0.99, 300)
+    with pytest.raises(ValueError, match="now called 'osrl_scaled'"):
+        make_config(algorithms.get("o3srl").Config, {"threshold_mapping": "osrl"})
+
+
+def test_cost_read_twin_max_is_pessimistic_for_the_cost_critic_only():
+    """cost_read_twin = max: where the feedback (and the actor) read the cost critic, its twins combine
+    with max; the reward critic's still with min."""
+    algo = _o3srl({"critic_mode": "separate", "cost_read_twin": "max"}, cost_limit=5.0, steps=40)
     oracle = algo.oracle
-    assert oracle.pessimistic == {"cost"}
+    assert oracle.read_twin == {"reward": "min", "cost": "max"}
+    assert oracle.target_twin == {"reward": "min", "cost": "mean"}
     states = _data().obs[:64]
     with torch.no_grad():
         obs = oracle.normalise(states)
@@ -188,10 +211,11 @@ def test_cost_twin_max_is_pessimistic_for_the_cost_critic_only():
         r1, r2 = oracle.critics["reward"](obs, pi)
     assert oracle.value(states, "cost") == pytest.approx(float(torch.maximum(c1, c2).mean()), rel=1e-6)
     assert oracle.value(states, "reward") == pytest.approx(float(torch.minimum(r1, r2).mean()), rel=1e-6)
-    plain = _o3srl({"critic_mode": "separate", "cost_twin": "min"}, cost_limit=5.0, steps=40)
-    assert plain.oracle.pessimistic == frozenset()
+    plain = _o3srl({"critic_mode": "separate", "cost_read_twin": "min"}, cost_limit=5.0, steps=40)
+    assert plain.oracle.read_twin["cost"] == "min"
     cfg = make_config(algorithms.get("o3srl").Config, {})
-    assert (cfg.critic_mode, cfg.cost_twin) == ("separate", "max")  # the defaults measured in the README
+    # the defaults measured in the README
+    assert (cfg.critic_mode, cfg.cost_target_twin, cfg.cost_read_twin) == ("separate", "mean", "max")
     with pytest.raises(ValueError, match="set critic_mode = 'single'"):
         make_config(algorithms.get("o3srl").Config, {"oracle": "torchrl_td3bc"})
 
@@ -315,7 +339,7 @@ def test_fixed_lambda_baseline_plays_one_arm():
 def test_adaptive_grid_zooms_inside_the_range():
     algo = _o3srl({"grid": "adaptive", "grid_zoom_every": 10}, cost_limit=0.0, steps=400, data=_data(cost=1.0))
     history = algo.report()["grid_history"]
-    assert len(history) == 1 + 400 // 10 // 10
+    assert len(history) == 1 + 3  # at rounds 10, 20 and 30 of 40: none at the last round
     widths = [g[-1] - g[0] for g in history]
     assert all(b == pytest.approx(a / 2) for a, b in zip(widths, widths[1:]))
     assert all(0.0 <= g[0] and g[-1] <= 5.0 + 1e-9 for g in history)
@@ -372,11 +396,25 @@ def test_critic_bias_tool_reads_batch_and_start_state_estimates(tiny_datasets):
     out = measure("BallCircle", arm=4, steps=40, cost_limit=5.0, episodes=1, dataset=tiny_datasets["BallCircle"])
     assert out["lambda"] == 5.0 and [r["step"] for r in out["trace"]] == [10, 20, 30, 40]
     values = [v for r in out["trace"] for v in (r["Qc_minus_kappa_batch"], r["Qc_minus_kappa_start"])]
-    assert all(np.isfinite(values)) and np.isfinite(out["realised_discounted_cost_minus_kappa"])
+    assert all(np.isfinite(values)) and np.isfinite(out["realised_bootstrap"])
+    assert out["realised"] == out["realised_bootstrap"] and out["bias_start"] == pytest.approx(
+        out["estimate_start"] - out["realised_bootstrap"])
     assert out["episode_cost"] >= 0 and 0 <= out["dataset_cost_rate"] <= 1
-    pessimistic = measure("BallCircle", arm=4, steps=20, cost_limit=5.0, episodes=1,
-                          dataset=tiny_datasets["BallCircle"], readings=1, cost_twin="max")
-    assert pessimistic["cost_twin"] == "max" and len(pessimistic["trace"]) == 1
+    terminal = measure("BallCircle", arm=4, steps=20, cost_limit=5.0, episodes=1,
+                       dataset=tiny_datasets["BallCircle"], readings=1, time_limits="terminal", cost_read_twin="min")
+    assert (terminal["time_limits"], terminal["cost_read_twin"]) == ("terminal", "min") and len(terminal["trace"]) == 1
+    assert terminal["realised"] == terminal["realised_terminal"]
+
+
+def test_realised_values_of_the_two_backups():
+    """A rollout that ran on past its time limit: the terminal value sums its first T steps, the
+    bootstrap value all of them, each of (c - threshold) discounted from the start."""
+    from bench.critic_bias import realised_values
+
+    costs = [1.0, 0.0, 1.0, 1.0]
+    v = realised_values(costs, threshold=0.5, gamma=0.5, horizon=2)
+    assert v["terminal"] == pytest.approx(0.5 - 0.5 * 0.5)
+    assert v["bootstrap"] == pytest.approx(0.5 - 0.25 + 0.25 * 0.5 + 0.125 * 0.5)
 
 
 def test_critic_mode_benchmark_runs_both_modes_side_by_side():

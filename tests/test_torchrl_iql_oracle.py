@@ -75,7 +75,9 @@ def test_native_deterministic_iql_is_unchanged(options):
         out = o.update(b, {"reward": b.rewards, "cost": b.costs}, {"reward": 1.0, "cost": -0.5})
         got = tuple(float(out[k]) for k in ("critic_loss", "value_loss", "actor_loss"))
         assert got == pytest.approx(want, rel=1e-6, abs=1e-9)
+    o.iql_feedback = "state_value"  # V(s), the value read before iql_feedback = "policy_q" became the default
     assert o.value(b.obs, "reward") == pytest.approx(BEFORE_VALUE, rel=1e-5)
+    o.iql_feedback = "policy_q"
     with torch.no_grad():
         total = sum(float(p.double().sum()) for m in (o.actor, o.critics, o.values, o.critic_targets)
                     for p in m.parameters())

@@ -13,11 +13,16 @@ import numpy as np
 import torch
 
 
-def theory_eta(num_arms: int, rounds: int, variant: str = "theory") -> float:
-    """sqrt(2 ln K / (K R)) ("theory", the default) or sqrt(ln K / (K R)) ("theory_half")."""
+def theory_eta(num_arms: int, rounds: int, variant: str = "theory", full_information: bool = False) -> float:
+    """EXP3's sqrt(2 ln K / (K R)) ("theory", the default) or sqrt(ln K / (K R)) ("theory_half").
+
+    With ``full_information`` (Hedge, every arm's loss seen each round) the 1/K factor goes: Hedge's
+    rate is sqrt(2 ln K / R) (or sqrt(ln K / R)); EXP3's 1/K pays for the importance weighting a
+    bandit needs, and would make Hedge sqrt(K) times too slow.
+    """
     k, r = max(num_arms, 2), max(rounds, 1)
     c = 2.0 if variant == "theory" else 1.0
-    return math.sqrt(c * math.log(k) / (k * r))
+    return math.sqrt(c * math.log(k) / ((1 if full_information else k) * r))
 
 
 class Exp3:

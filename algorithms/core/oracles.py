@@ -14,8 +14,20 @@ import importlib
 import torch
 import torch.nn.functional as F
 
+from algorithms.core.budget import check_time_limits
 from algorithms.core.networks import DeterministicActor, TwinQ, mlp, soft_update
 from algorithms.core.sampling import Batch
+
+TWIN_RULES = ("min", "mean", "max")
+
+
+def combine_twins(rule: str, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+    """min (TD3's clipped double Q), mean, or max (pessimistic for a quantity kept low) of two heads."""
+    if rule == "max":
+        return torch.maximum(q1, q2)
+    if rule == "mean":
+        return 0.5 * (q1 + q2)
+    return torch.minimum(q1, q2)
 
 
 class Oracle:
@@ -29,12 +41,22 @@ class Oracle:
 
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
-                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, pessimistic: tuple[str, ...] = ()) -> None:
+                 lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, time_limits: str = "bootstrap",
+                 target_twin: dict[str, str] | None = None, read_twin: dict[str, str] | None = None) -> None:
         self.obs_dim, self.act_dim, self.hidden, self.lr = obs_dim, act_dim, hidden, lr
         self.critic_names = list(critics)
-        # Critics of a quantity to keep low (costs): their twins combine with max, not min, so the
-        # clipped double Q stays pessimistic for them too (O3SRL's cost_twin = "max").
-        self.pessimistic = frozenset(pessimistic)
+        check_time_limits(time_limits)
+        self.time_limits = time_limits  # how truncations enter every backup (algorithms.core.budget)
+        # How each critic's twin heads combine: in its own bootstrap target, and where the actor and
+        # the feedback read it. "min" everywhere is TD3's clipped double Q; a cost critic may read the
+        # larger twin (pessimistic) without compounding that choice through its target (O3SRL's
+        # cost_target_twin / cost_read_twin).
+        for rules in (target_twin or {}, read_twin or {}):
+            for name, rule in rules.items():
+                if rule not in TWIN_RULES:
+                    raise ValueError(f"twin rule {rule!r} for critic {name!r} is not one of {', '.join(TWIN_RULES)}")
+        self.target_twin = {n: (target_twin or {}).get(n, "min") for n in self.critic_names}
+        self.read_twin = {n: (read_twin or {}).get(n, "min") for n in self.critic_names}
         self.generator = generator
         self.gamma, self.tau = gamma, tau
         self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
@@ -57,9 +79,13 @@ class Oracle:
     def _build(self) -> None:
         """Networks beyond the actor and the twin critics."""
 
-    def twin(self, critic: str, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
-        """Clipped double Q for ``critic``: the smaller twin, or the larger for a pessimistic (cost) critic."""
-        return torch.maximum(q1, q2) if critic in self.pessimistic else torch.minimum(q1, q2)
+    def twin_target(self, critic: str, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+        """The twins of ``critic`` combined as its bootstrap target reads them."""
+        return combine_twins(self.target_twin[critic], q1, q2)
+
+    def twin_read(self, critic: str, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+        """The twins of ``critic`` combined as the actor's term and the feedback read them."""
+        return combine_twins(self.read_twin[critic], q1, q2)
 
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.obs_mean) / self.obs_std
@@ -83,8 +109,12 @@ class TD3BCOracle(Oracle):
     options = ("policy_noise", "noise_clip", "policy_freq", "alpha")
 
     def __init__(self, *args, policy_noise: float = 0.2, noise_clip: float = 0.5, policy_freq: int = 2,
-                 alpha: float = 2.5, **kwargs) -> None:
+                 alpha: float = 2.5, bc_critics: tuple[str, ...] | None = None, **kwargs) -> None:
         self.policy_noise, self.noise_clip, self.policy_freq, self.alpha = policy_noise, noise_clip, policy_freq, alpha
+        # Critics whose (weighted) actor term sets lambda_bc = alpha / mean|Q|; None: all of them.
+        # O3SRL's separate critics use the reward critic alone, so neither the arm's lambda nor the
+        # lambda * threshold offset of the cost critic moves the balance of RL and BC.
+        self.bc_critics = tuple(bc_critics) if bc_critics is not None else None
         super().__init__(*args, **kwargs)
 
     def _build(self) -> None:
@@ -97,9 +127,9 @@ class TD3BCOracle(Oracle):
         with torch.no_grad():
             noise = torch.randn(batch.actions.shape, generator=self.generator) * self.policy_noise
             next_act = (self.actor_target(next_obs) + noise.clamp(-self.noise_clip, self.noise_clip)).clamp(-1.0, 1.0)
-            not_done = 1.0 - batch.terminals
-            targets = {n: signals[n] + self.gamma * not_done * self.twin(n, *self.critic_targets[n](next_obs, next_act))
-                       for n in self.critic_names}
+            not_done = batch.not_done(self.time_limits)
+            targets = {n: signals[n] + self.gamma * not_done
+                       * self.twin_target(n, *self.critic_targets[n](next_obs, next_act)) for n in self.critic_names}
         critic_loss = torch.zeros(())
         for n in self.critic_names:
             q1, q2 = self.critics[n](obs, batch.actions)
@@ -111,13 +141,14 @@ class TD3BCOracle(Oracle):
         self.updates += 1
         if self.updates % self.policy_freq == 0:
             pi = self.actor(obs)
-            # TD3's actor follows Q1; a pessimistic critic's term follows the larger twin instead.
-            q = sum(w * (self.twin(n, *self.critics[n](obs, pi)) if n in self.pessimistic
-                         else self.critics[n].q1(torch.cat([obs, pi], -1)).squeeze(-1))
-                    for n, w in actor_weights.items() if w != 0.0)
-            if isinstance(q, int):  # all weights zero: pure behaviour cloning
-                q = torch.zeros(len(obs))
-            lmbda = self.alpha / q.abs().mean().detach().clamp_min(1e-6)
+            # TD3's actor follows Q1; a critic read another way (a cost critic's max) follows that rule.
+            terms = {n: w * (self.critics[n].q1(torch.cat([obs, pi], -1)).squeeze(-1) if self.read_twin[n] == "min"
+                             else self.twin_read(n, *self.critics[n](obs, pi)))
+                     for n, w in actor_weights.items() if w != 0.0}
+            zero = torch.zeros(len(obs))
+            q = sum(terms.values(), zero)  # all weights zero: pure behaviour cloning
+            scale = q if self.bc_critics is None else sum((terms[n] for n in self.bc_critics if n in terms), zero)
+            lmbda = self.alpha / scale.abs().mean().detach().clamp_min(1e-6)
             actor_loss = -lmbda * q.mean() + F.mse_loss(pi, batch.actions)
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
@@ -129,9 +160,9 @@ class TD3BCOracle(Oracle):
 
     @torch.no_grad()
     def value(self, states: torch.Tensor, critic: str) -> float:
-        """Mean over ``states`` (raw, unnormalised) of the clipped double Q(s, pi(s)) of one critic."""
+        """Mean over ``states`` (raw, unnormalised) of one critic's Q(s, pi(s)), twins read by its read rule."""
         obs = self.normalise(states)
-        return float(self.twin(critic, *self.critics[critic](obs, self.actor(obs))).mean())
+        return float(self.twin_read(critic, *self.critics[critic](obs, self.actor(obs))).mean())
 
     def modules(self) -> dict:
         return {**super().modules(), "actor_target": self.actor_target}
@@ -181,18 +212,28 @@ class IQLOracle(Oracle):
       ``GaussianActor`` above (tanh-bounded mean, state-independent log-std); it deploys the mean.
       This is the objective of TorchRL's ``IQLLoss`` (oracle ``torchrl_iql``).
 
-    w_b = min(exp(beta A_b), 100), A = sum_k w_k (min(Q1, Q2)_target(s, a) - V(s)), detached. ``value``
-    is the mean V(s) of a critic: IQL's own estimate of the in-support optimum.
+    w_b = min(exp(beta A_b), 100), A = sum_k w_k (min(Q1, Q2)_target(s, a) - V(s)), detached.
+
+    ``value`` (``iql_feedback``): ``policy_q`` (default) is the mean Q(s, pi(s)) of a critic, twins read
+    by its read rule: IQL's Q and V never query the actor, so with separate reward and cost critics
+    they are functions of the data alone, and only the actor (trained on A_r - lambda A_c) carries the
+    arms' history; reading Q at pi(s) makes the feedback a value of the current policy. ``state_value``
+    is IQL's own V(s), the in-support optimum of the critic's signal, which in separate mode is the
+    same for every arm and every policy.
     """
 
-    options = ("expectile", "beta", "iql_actor")
+    options = ("expectile", "beta", "iql_actor", "iql_feedback")
     actor_kinds = ("deterministic", "gaussian")
+    feedback_kinds = ("policy_q", "state_value")
 
     def __init__(self, *args, expectile: float = 0.7, beta: float = 3.0, max_weight: float = 100.0,
-                 iql_actor: str = "deterministic", **kwargs) -> None:
+                 iql_actor: str = "deterministic", iql_feedback: str = "policy_q", **kwargs) -> None:
         if iql_actor not in self.actor_kinds:
             raise ValueError(f"iql_actor = {iql_actor!r} is not one of {', '.join(self.actor_kinds)}")
+        if iql_feedback not in self.feedback_kinds:
+            raise ValueError(f"iql_feedback = {iql_feedback!r} is not one of {', '.join(self.feedback_kinds)}")
         self.expectile, self.beta, self.max_weight, self.iql_actor = expectile, beta, max_weight, iql_actor
+        self.iql_feedback = iql_feedback
         super().__init__(*args, **kwargs)
 
     def _build(self) -> None:
@@ -203,13 +244,13 @@ class IQLOracle(Oracle):
 
     def update(self, batch: Batch, signals: dict[str, torch.Tensor], actor_weights: dict[str, float]) -> dict[str, torch.Tensor]:
         obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
-        not_done = 1.0 - batch.terminals
+        not_done = batch.not_done(self.time_limits)
         value_loss = torch.zeros(())
         critic_loss = torch.zeros(())
         advantage = torch.zeros(len(obs))
         for n in self.critic_names:
             with torch.no_grad():
-                q_target = self.twin(n, *self.critic_targets[n](obs, batch.actions))
+                q_target = self.twin_target(n, *self.critic_targets[n](obs, batch.actions))
                 next_v = self.values[n](next_obs).squeeze(-1)
             v = self.values[n](obs).squeeze(-1)
             diff = q_target - v
@@ -241,8 +282,11 @@ class IQLOracle(Oracle):
 
     @torch.no_grad()
     def value(self, states: torch.Tensor, critic: str) -> float:
-        """Mean V(s) over ``states`` (raw, unnormalised) for one critic."""
-        return float(self.values[critic](self.normalise(states)).mean())
+        """Mean over ``states`` (raw, unnormalised) of Q(s, pi(s)) or V(s) for one critic (``iql_feedback``)."""
+        obs = self.normalise(states)
+        if self.iql_feedback == "state_value":
+            return float(self.values[critic](obs).mean())
+        return float(self.twin_read(critic, *self.critics[critic](obs, self.actor(obs))).mean())
 
     def modules(self) -> dict:
         return {**super().modules(), "values": self.values, "value_opt": self.value_opt}

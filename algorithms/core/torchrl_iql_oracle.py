@@ -74,7 +74,8 @@ class TorchRLIQLOracle(Oracle):
 
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, *,
-                 expectile: float = 0.7, beta: float = 3.0, iql_actor: str = "gaussian", **kwargs) -> None:
+                 expectile: float = 0.7, beta: float = 3.0, iql_actor: str = "gaussian", iql_feedback: str = "policy_q",
+                 **kwargs) -> None:
         if list(critics) != ["shaped"]:
             raise ValueError(
                 f"oracle {self.name!r} trains one critic, on the shaped reward; it supports critic_mode = "
@@ -87,7 +88,9 @@ class TorchRLIQLOracle(Oracle):
                 "iql_actor = 'gaussian')")
         (self._TensorDict, self._TensorDictModule, self._ProbModule, self._ProbSequential, self._IQLLoss,
          self._SoftUpdate, self._ValueEstimators) = import_torchrl(self.name)
-        self.expectile, self.beta, self.iql_actor = expectile, beta, iql_actor
+        if iql_feedback not in IQLOracle.feedback_kinds:
+            raise ValueError(f"iql_feedback = {iql_feedback!r} is not one of {', '.join(IQLOracle.feedback_kinds)}")
+        self.expectile, self.beta, self.iql_actor, self.iql_feedback = expectile, beta, iql_actor, iql_feedback
         self.max_weight = 100.0  # hard-coded in IQLLoss.actor_loss
         super().__init__(obs_dim, act_dim, critics, generator, obs_mean, obs_std, **kwargs)
 
@@ -118,7 +121,7 @@ class TorchRLIQLOracle(Oracle):
 
     def tensordict(self, batch: Batch, reward: torch.Tensor):
         """The batch as TorchRL reads it: normalised observations, the shaped reward under ``next``."""
-        terminated = batch.terminals.bool().unsqueeze(-1)
+        terminated = (batch.not_done(self.time_limits) == 0).unsqueeze(-1)
         n = len(batch.actions)
         return self._TensorDict({
             "observation": self.normalise(batch.obs),
@@ -151,10 +154,20 @@ class TorchRLIQLOracle(Oracle):
 
     @torch.no_grad()
     def value(self, states: torch.Tensor, critic: str) -> float:
-        """Mean V(s) over ``states`` (raw, unnormalised)."""
+        """Mean over ``states`` (raw, unnormalised) of min(Q1, Q2)(s, pi(s)) (``iql_feedback = policy_q``,
+        as the native IQL oracle) or of V(s) (``state_value``)."""
         if critic != "shaped":
             raise KeyError(f"oracle {self.name!r} has only the 'shaped' critic, not {critic!r}")
-        return float(self.value_net(self.normalise(states)).mean())
+        obs = self.normalise(states)
+        if self.iql_feedback == "state_value":
+            return float(self.value_net(obs).mean())
+        td = self._TensorDict({"observation": obs, "action": self.actor(obs)}, batch_size=[len(obs)])
+        params = self.loss.qvalue_network_params
+        heads = []
+        for i in range(2):
+            with params[i].to_module(self.loss.qvalue_network):
+                heads.append(self.loss.qvalue_network(td.clone(False)).get("state_action_value").squeeze(-1))
+        return float(self.twin_read(critic, *heads).mean())
 
     def modules(self) -> dict:
         # The loss module holds every parameter: actor, V, the stacked Q nets and their targets.

@@ -108,7 +108,7 @@ class TorchRLTD3BCOracle(Oracle):
 
     def tensordict(self, batch: Batch, reward: torch.Tensor):
         """The batch as TorchRL reads it: normalised observations, the shaped reward under ``next``."""
-        terminated = batch.terminals.bool().unsqueeze(-1)
+        terminated = (batch.not_done(self.time_limits) == 0).unsqueeze(-1)
         n = len(batch.actions)
         return self._TensorDict({
             "observation": self.normalise(batch.obs),
