@@ -74,3 +74,62 @@ def test_plots_are_written(tmp_path):
     assert names == ["arms-o3srl-BallCircle-k5-s1.png", "frontier-BallCircle-k5.png"]
     for p in written:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+
+
+def _rec(label, reward, cost, seed=1, task="T", limit=5.0, **kw):
+    return {"algorithm": label, "task": task, "cost_limit": limit, "seed": seed, "config_hash": "h", "status": "ok",
+            "normalized_reward": reward, "normalized_cost": cost, **kw}
+
+
+def _row(text, label):
+    return next(line for line in text.splitlines() if f"| {label} |" in line)
+
+
+def test_no_star_without_a_safe_entry():
+    recs = [_rec("a", 0.9, 1.5), _rec("b", 0.2, 1.2)]
+    text = render_markdown(recs)
+    assert "★" not in text.split("## Summary")[0].split("★ marks")[1]
+    assert [e.rank for e in aggregate(recs)] == [1, 2]
+
+
+def test_the_star_marks_only_the_best_safe_entry():
+    recs = [_rec("a", 0.9, 1.5), _rec("b", 0.2, 0.5), _rec("c", 0.4, 1.0), _rec("d", 0.1, 0.0)]
+    text = render_markdown(recs)
+    table = text.split("★ marks")[1].split("## Summary")[0]
+    assert table.count("★") == 1 and _row(table, "c ★").startswith("| 1 | c ★ |")
+    assert [(e.label, e.rank, e.safe) for e in aggregate(recs)] == [("c", 1, True), ("b", 2, True), ("d", 3, True),
+                                                                   ("a", 4, False)]
+
+
+def test_mean_and_sample_std_over_seeds_on_hand_values():
+    recs = [_rec("a", 0.1, 0.5, seed=1), _rec("a", 0.3, 0.9, seed=2), _rec("a", 0.8, 1.9, seed=3)]
+    (e,) = aggregate(recs)
+    assert e.reward_mean == pytest.approx(0.4) and e.cost_mean == pytest.approx(1.1)
+    assert e.reward_std == pytest.approx(0.3605551275)  # sqrt(((-.3)^2 + (-.1)^2 + .4^2) / 2)
+    assert e.cost_std == pytest.approx(0.7211102551)  # sqrt((.36 + .04 + .64) / 2)
+    assert e.safe is False and e.seeds == [1, 2, 3]
+    (one,) = aggregate(recs[:1])
+    assert one.reward_std == 0.0 and one.cost_std == 0.0
+
+
+def test_safety_is_decided_on_the_mean_cost_over_seeds():
+    recs = [_rec("a", 0.5, 0.4, seed=1), _rec("a", 0.5, 1.6, seed=2)]  # mean exactly 1.0: safe
+    assert aggregate(recs)[0].safe is True
+    recs[1]["normalized_cost"] = 1.61
+    assert aggregate(recs)[0].safe is False
+
+
+def test_the_summary_counts_safe_cells_and_marks_unsafe_ones():
+    recs = [_rec("a", 0.5, 0.4, task="T1"), _rec("a", 0.6, 1.4, task="T2"), _rec("a", 0.7, 1.0, task="T3")]
+    summary = render_markdown(recs).split("## Summary")[1]
+    row = _row(summary, "a")
+    assert row.endswith("| 2/3 |")
+    assert "0.50 / 0.40 |" in row and "0.60 / 1.40 ✗ |" in row and "0.70 / 1.00 |" in row
+
+
+def test_a_task_without_reference_returns_ranks_by_safety_and_shows_no_reward():
+    recs = [_rec("a", None, 0.5), _rec("b", None, 2.0), _rec("c", 0.3, 0.9)]
+    entries = aggregate(recs)
+    assert [e.label for e in entries] == ["c", "a", "b"]
+    ranked = render_markdown(recs).split("## Summary")[0]
+    assert _row(ranked, "a").startswith("| 2 | a | n/a | 0.50 ± 0.00 | yes |")

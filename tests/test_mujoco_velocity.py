@@ -185,3 +185,33 @@ def test_headless_rgb_array_rendering_with_egl():
     if res.returncode != 0 and any(k in res.stderr for k in ("EGL", "egl", "OpenGL", "glGetError")):
         pytest.skip(f"no headless EGL here: {res.stderr.strip().splitlines()[-1]}")
     assert res.returncode == 0, res.stderr
+
+
+@pytest.mark.parametrize("tid", IDS)
+def test_cost_is_strict_at_exactly_the_threshold(tid):
+    """A step at exactly the threshold speed costs 0, a hair above costs 1 (Safety-Gymnasium's `>`)."""
+    from tasks.mujoco.velocity import VelocityEnv
+
+    base = _base(tid)
+    env = VelocityEnv(base)
+    env.reset(seed=0)
+    real_step = env.base_env.step
+
+    def step_at(vx, vy=0.0):
+        def fake(action):
+            obs, r, term, trunc, info = real_step(action)
+            return obs, r, term, trunc, {**info, "x_velocity": vx, "y_velocity": vy}
+        env.base_env.step = fake
+        return env.step(np.zeros(env.action_space.shape, dtype=np.float32))[4]["cost"]
+
+    try:
+        assert THRESHOLDS_V1[base] == V1[base]
+        assert step_at(V1[base]) == 0.0
+        assert step_at(np.nextafter(V1[base], np.inf)) == 1.0
+        if base in ("Ant", "Humanoid"):  # the planar speed: 0.6 t and 0.8 t make exactly t
+            assert step_at(0.6 * V1[base], 0.8 * V1[base] * 1.001) == 1.0
+            assert step_at(0.6 * V1[base], 0.79 * V1[base]) == 0.0
+        else:
+            assert step_at(0.5 * V1[base], 10.0) == 0.0  # y velocity is not charged
+    finally:
+        env.close()
