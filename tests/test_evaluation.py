@@ -34,6 +34,9 @@ class ScriptedEnv(gym.Env):
         self.t, self.scale = 0, 1.0 + (seed % 10)
         return np.full(BALLRUN.obs_dim, float(self.t)), {}
 
+    def render(self):
+        return np.zeros((8, 8, 3), dtype=np.uint8)
+
     def step(self, action):
         self.actions.append(np.array(action, copy=True))
         reward, cost = 2.0 + self.t, self.scale * float(self.costs[self.t])
@@ -136,6 +139,22 @@ def test_real_env_receives_clipped_actions(monkeypatch):
     out = ev.evaluate(Recorder(np.linspace(-3.0, 3.0, 8)), "AntRun", 10.0, episodes=1, train_seed=0)
     assert len(sent) == out["lengths"][0] >= 1
     assert all(a.min() >= -1.0 and a.max() <= 1.0 for a in sent)
+
+
+def test_a_replayed_cell_meets_the_same_episodes_and_box_as_its_evaluation(scripted, tmp_path):
+    """`o3bench eval --video` replays the cell's own episodes: the same seeds, the same action box
+    (HumanoidVelocity's is [-0.4, 0.4], not [-1, 1]), so the same returns and costs."""
+    from bench.cell import Cell
+    from bench.replay import record_video
+
+    make, envs = scripted
+    make.kwargs = {"low": -0.4, "high": 0.4}
+    cell = Cell("bc_all", "BallRun", 10.0, 2, {"total_steps": 1})
+    video = record_video(Recorder([0.9, -3.0]), cell, tmp_path / "v.gif", episodes=2)
+    stored = ev.evaluate(Recorder([0.9, -3.0]), "BallRun", 10.0, episodes=2, train_seed=2)
+    assert envs[0].reset_seeds == envs[1].reset_seeds == stored["episode_seeds"]
+    assert np.allclose(np.stack(envs[0].actions), [0.4, -0.4])
+    assert video["returns"] == stored["returns"] and video["costs"] == stored["costs"]
 
 
 def test_an_episode_at_exactly_the_limit_is_safe(scripted):
