@@ -465,6 +465,16 @@ def test_grid_filter_does_not_always_drop_the_top_return_cells():
     assert any(kept_top)
 
 
+def test_grid_filter_takes_one_episode_per_cell_when_the_cells_fill_the_target():
+    # target 4: a 2 x 2 grid over the (R, C) range; the largest values lie in the upper cells, not in cells of their own
+    v = np.array([0.0, 0.4, 0.6, 1.0])
+    returns, costs = np.repeat(v, 4), np.tile(v, 4)
+    for seed in range(10):
+        keep = grid_filter(returns, costs, 4, np.random.default_rng(seed))
+        assert len(keep) == 4
+        assert {(returns[i] > 0.5, costs[i] > 0.5) for i in keep} == {(a, b) for a in (False, True) for b in (False, True)}
+
+
 def test_grid_filter_constant_values():
     keep = grid_filter(np.ones(40), np.zeros(40), 10, np.random.default_rng(0))
     assert len(keep) == 10 and len(np.unique(keep)) == 10

@@ -32,6 +32,13 @@ def test_a_failed_cell_is_pending_again_and_a_finished_one_is_not(tmp_path):
         assert pending([failed, done, fresh], store) == [fresh]
 
 
+def test_a_new_config_of_a_finished_cell_is_pending(tmp_path):
+    done, changed = _cell(), _cell(config={"total_steps": 6})
+    with Store(tmp_path / "s.sqlite") as store:
+        store.put(_record(done, "ok", normalized_reward=0.5, normalized_cost=0.5))
+        assert pending([done, changed], store) == [changed]
+
+
 def test_a_finished_cell_at_a_fractional_limit_is_not_pending(tmp_path):
     cell = _cell(cost_limit=2.5)
     with Store(tmp_path / "s.sqlite") as store:
