@@ -13,6 +13,18 @@ from tasks.datasets import builder
 
 
 @pytest.fixture(scope="session", autouse=True)
+def _one_torch_thread():
+    """One intra-op thread, as the grid's workers use: the tests' networks are tiny, and two spinning
+    threads per process on a loaded 2-core machine slow every test many times over."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session", autouse=True)
 def _isolated_cache(tmp_path_factory):
     """Keep test builds out of the user's cache."""
     old = os.environ.get("O3BENCH_DATA")

@@ -205,7 +205,8 @@ def test_hedge_and_exp3_take_their_own_theory_rates():
 def test_adaptive_grid_makes_grid_zooms_zooms_and_restarts_each_phase(rounds):
     """Five zooms by default, evenly inside the run; each restart sizes eta to its phase and learns the
     feedback range afresh (so the first round after a zoom sits at the middle of its range)."""
-    algo = train_o3srl({"grid": "adaptive"}, cost_limit=0.0, steps=rounds * 10, data=synthetic_data(cost=1.0))
+    algo = train_o3srl({"grid": "adaptive", "steps_per_round": 2}, cost_limit=0.0, steps=rounds * 2,
+                       data=synthetic_data(cost=1.0))
     history = algo.report()["grid_history"]
     assert len(history) == 1 + 5
     every = rounds // 6
