@@ -69,6 +69,8 @@ def plant_and_run(row: dict, tests: list[str] | None = None, repo: Path = REPO) 
 
 
 def _cell(text: str) -> str:
+    if not text.strip():
+        return "*(line removed)*"
     return "`" + " ".join(text.split()).replace("|", "\\|") + "`"
 
 
