@@ -148,9 +148,16 @@ def test_one_arm_is_drawn_per_round_and_held_for_its_m_steps():
 
 # ---------------------------------------------------------------- a resume continues the same game
 
-@pytest.mark.parametrize("stop_at", [60, 65], ids=["round-boundary", "mid-round"])
-@pytest.mark.parametrize("overrides", [{}, {"grid": "adaptive", "grid_zoom_every": 4}], ids=["uniform", "adaptive"])
-def test_resume_continues_the_same_game(stop_at, overrides):
+RESUMES = [({}, 60), ({}, 65),
+           # Two zooms at rounds 5 and 10 of 16: a stop in the last phase (eta sized to its 6 rounds, not
+           # the first phase's 5) shows whether eta is restored.
+           ({"grid": "adaptive", "grid_zooms": 2, "eta": "theory"}, 110),
+           ({"grid": "adaptive", "grid_zooms": 2, "eta": "theory"}, 115)]
+
+
+@pytest.mark.parametrize("overrides,stop_at", RESUMES,
+                         ids=["round-boundary", "mid-round", "adaptive-round-boundary", "adaptive-mid-round"])
+def test_resume_continues_the_same_game(overrides, stop_at):
     """Stop after ``stop_at`` steps, rebuild from the checkpoint, continue: the bandit's weights, range,
     round index, eta, grid and every later round equal an uninterrupted run's."""
     steps = 160
