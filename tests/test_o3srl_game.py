@@ -256,3 +256,43 @@ def test_iql_feedback_differs_between_arms_whose_actors_differ():
         assert runs[0].oracle.value(states, critic) == runs[4].oracle.value(states, critic)
     with pytest.raises(ValueError, match="depends on the data alone"):
         make_config(algorithms.get("o3srl").Config, {"oracle": "iql", "iql_feedback": "state_value"})
+
+
+@pytest.mark.parametrize("rule", ["min", "mean", "max"])
+def test_the_cost_target_twin_rule_is_the_backup_s(rule):
+    """The cost critic's bootstrap target combines its target twins by ``target_twin``; the reward critic's
+    stays TD3's min. One update's critic loss, by hand from the same noise."""
+    gen = torch.Generator().manual_seed(0)
+    oracle = TD3BCOracle(4, 2, ["reward", "cost"], gen, hidden=16, target_twin={"cost": rule})
+    b = synthetic_data(n=64).sample(64, torch.Generator().manual_seed(2))
+    noise_gen = torch.Generator()
+    noise_gen.set_state(gen.get_state())
+    combine = {"min": torch.minimum, "max": torch.maximum, "mean": lambda x, y: 0.5 * (x + y)}
+    with torch.no_grad():
+        obs, nxt = oracle.normalise(b.obs), oracle.normalise(b.next_obs)
+        noise = (torch.randn(b.actions.shape, generator=noise_gen) * 0.2).clamp(-0.5, 0.5)
+        next_act = (oracle.actor_target(nxt) + noise).clamp(-1.0, 1.0)
+        expected = torch.zeros(())
+        for name, rule_of in (("reward", torch.minimum), ("cost", combine[rule])):
+            target = b.rewards + 0.99 * b.not_done("bootstrap") * rule_of(*oracle.critic_targets[name](nxt, next_act))
+            q1, q2 = oracle.critics[name](obs, b.actions)
+            expected = expected + ((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean()
+    out = oracle.update(b, {"reward": b.rewards, "cost": b.rewards}, {"reward": 1.0, "cost": -1.0})
+    assert float(out["critic_loss"]) == pytest.approx(float(expected), rel=1e-5)
+
+
+@pytest.mark.parametrize("critic_mode", ["separate", "single"])
+def test_feedback_carries_plus_lambda_kappa_when_the_reward_does_not(critic_mode):
+    """Without the shaping constant in the relabelled reward, the feedback adds the +lambda kappa term
+    itself: L = Q_r - lambda (Q_c - kappa) (separate) or Q_shaped + lambda kappa (single), kappa the
+    threshold value."""
+    algo = train_o3srl({"critic_mode": critic_mode, "shaping_constant": False, "lambda_learner": "fixed",
+                        "fixed_arm": 3}, cost_limit=5.0, steps=20)
+    batch = synthetic_data().sample(128, torch.Generator().manual_seed(3))
+    raw = algo.arm_losses(batch)[3]
+    lam, kappa, v = algo.lam, algo.kappa_disc, algo.oracle.value
+    if critic_mode == "separate":
+        expected = v(batch.obs, "reward") - lam * (v(batch.obs, "cost") - kappa)
+    else:
+        expected = v(batch.obs, "shaped") + lam * kappa
+    assert kappa == pytest.approx(5.0 / 50 / 0.01) and raw == pytest.approx(expected, rel=1e-9)
