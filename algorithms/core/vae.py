@@ -1,0 +1,65 @@
+"""A VAE behaviour model (s, a) -> z -> a, as BCQ (Fujimoto et al. 2019) and OSRL's BCQ-Lag and
+BEAR-Lag use it.
+
+Why a generative model: batch-constrained methods only score actions the data could have produced.
+The decoder, fed a latent drawn from N(0, I) clipped to ±``latent_clip`` (0.5), samples actions
+close to the behaviour policy's modes; the clip keeps samples away from the prior's tails, where
+the decoder was never trained.
+
+Shapes and constants (OSRL ``osrl/common/net.py::VAE``): encoder and decoder two hidden layers of
+``hidden`` (400) ReLU units, latent 2·|A|, log σ clamped to [−4, 15], output ``max_action``·tanh.
+Loss (OSRL ``BCQL.vae_loss``): MSE(recon, a) + ``kl_weight`` (0.5) · KL(N(μ, σ) ‖ N(0, I)), the KL
+averaged over batch and latent dimensions as OSRL does.
+
+All noise comes from an explicit ``torch.Generator``, so training and evaluation are reproducible
+and a checkpoint (which stores the generator) resumes the same draws.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class VAE(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 400, latent_dim: int | None = None,
+                 max_action: float = 1.0, latent_clip: float = 0.5) -> None:
+        super().__init__()
+        self.latent_dim = latent_dim or 2 * act_dim
+        self.max_action = max_action
+        self.latent_clip = latent_clip
+        self.encoder = nn.Sequential(nn.Linear(obs_dim + act_dim, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, hidden), nn.ReLU())
+        self.mean = nn.Linear(hidden, self.latent_dim)
+        self.log_std = nn.Linear(hidden, self.latent_dim)
+        self.decoder = nn.Sequential(nn.Linear(obs_dim + self.latent_dim, hidden), nn.ReLU(),
+                                     nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, act_dim))
+
+    def encode(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Posterior mean and standard deviation of z given (s, a)."""
+        h = self.encoder(torch.cat([obs, act], dim=-1))
+        return self.mean(h), self.log_std(h).clamp(-4.0, 15.0).exp()
+
+    def decode(self, obs: torch.Tensor, z: torch.Tensor | None = None,
+               generator: torch.Generator | None = None) -> torch.Tensor:
+        """Actions for ``obs``; without ``z`` a latent is drawn from N(0, I) clipped to ±latent_clip."""
+        if z is None:
+            z = torch.randn(obs.shape[0], self.latent_dim, generator=generator).clamp_(-self.latent_clip,
+                                                                                      self.latent_clip)
+        return self.max_action * torch.tanh(self.decoder(torch.cat([obs, z], dim=-1)))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Reconstruction through a reparameterised posterior sample: (recon, mean, std)."""
+        mean, std = self.encode(obs, act)
+        z = mean + std * torch.randn(std.shape, generator=generator)
+        return self.decode(obs, z), mean, std
+
+    def loss(self, obs: torch.Tensor, act: torch.Tensor, kl_weight: float = 0.5,
+             generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(total, reconstruction MSE, KL) with total = recon + kl_weight·KL."""
+        recon, mean, std = self(obs, act, generator)
+        recon_loss = F.mse_loss(recon, act)
+        kl = -0.5 * (1.0 + 2.0 * std.log() - mean.pow(2) - std.pow(2)).mean()
+        return recon_loss + kl_weight * kl, recon_loss, kl
