@@ -16,6 +16,7 @@ REGISTRY: dict[str, str] = {
     "fixed_lambda": "algorithms.o3srl:FixedLambda",
     "bc_all": "algorithms.bc:BCAll",
     "bc_safe": "algorithms.bc:BCSafe",
+    "bcq_lag": "algorithms.bcq_lag:BCQLag",
 }
 
 DESCRIPTIONS = {
@@ -23,6 +24,7 @@ DESCRIPTIONS = {
     "fixed_lambda": "O3SRL's oracle with one fixed multiplier (arm fixed_arm of the grid) for the whole run",
     "bc_all": "behaviour cloning on every transition (OSRL BC-All)",
     "bc_safe": "behaviour cloning on trajectories with cost <= limit (OSRL BC-Safe)",
+    "bcq_lag": "BCQ-Lag (OSRL): VAE + perturbation actor, double-Q reward and cost critics, PID Lagrangian",
 }
 
 
