@@ -1,0 +1,171 @@
+"""Gradient steps per second of o3bench's BCQ-Lag against OSRL's own ``BCQL``/``BCQLTrainer``,
+side by side in one process at the same shapes (obs 34, act 8, batch 512, OSRL's defaults from
+``examples/configs/bcql_configs.py``), one torch thread, float32.
+
+    python -m bench.perf_bcq_lag [--blocks 6] [--block-steps 10] [--osrl-site DIR]
+
+The two run in alternating blocks of ``--block-steps`` steps, so load from other processes hits
+both alike; the rate of each is its steps over its summed block time, and the median block rate is
+shown too. OSRL comes from ``osrl-lib`` 0.1.0 installed beside the project, e.g.
+
+    pip install --target /work/osrl-site osrl-lib==0.1.0 --no-deps
+
+(``--osrl-site`` or ``$OSRL_SITE``, default /work/osrl-site). Only ``osrl/common/net.py`` and
+``osrl/algorithms/bcql.py`` are loaded; what they import and the timing does not need (FSRL's
+loggers, and gymnasium if absent) is stubbed. Without osrl-lib the o3bench side runs alone and
+the script says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import statistics
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import algorithms
+from algorithms.base import TaskContext, make_config
+from algorithms.core.sampling import TransitionData
+
+OBS_DIM, ACT_DIM, BATCH, EPISODE_LEN, COST_LIMIT = 34, 8, 512, 200, 10.0
+
+
+def random_data(n: int = 50_000, seed: int = 0) -> TransitionData:
+    """Random transitions of the benchmark's shapes; the values do not matter for speed."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, OBS_DIM)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, ACT_DIM)).astype(np.float32)
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[EPISODE_LEN - 1::EPISODE_LEN] = True
+    return TransitionData(obs, act, obs[:, 0].copy(), (rng.random(n) < 0.2).astype(np.float32),
+                          np.roll(obs, -1, axis=0), np.zeros(n, dtype=bool), timeouts)
+
+
+def load_osrl(site: str):
+    """OSRL's BCQL and BCQLTrainer from an osrl-lib install at ``site``, or None if there is none."""
+    root = Path(site) / "osrl"
+    if not (root / "algorithms" / "bcql.py").exists():
+        return None
+    if site not in sys.path:
+        sys.path.insert(0, site)
+    # Empty packages, so that importing osrl.common.net does not run osrl/common/__init__.py
+    # (which pulls in its dataset and experiment utilities: scipy, yaml, wandb).
+    for name, path in (("osrl", root), ("osrl.common", root / "common"), ("osrl.algorithms", root / "algorithms")):
+        pkg = types.ModuleType(name)
+        pkg.__path__ = [str(path)]
+        sys.modules[name] = pkg
+
+    class _Logger:  # FSRL's loggers: only .store is called inside train_one_step
+        def __init__(self, *args, **kwargs) -> None:
+            pass
+
+        def store(self, **kwargs) -> None:
+            pass
+
+    fsrl, fsrl_utils = types.ModuleType("fsrl"), types.ModuleType("fsrl.utils")
+    fsrl_utils.DummyLogger = fsrl_utils.WandbLogger = _Logger
+    fsrl.utils = fsrl_utils
+    sys.modules.setdefault("fsrl", fsrl)
+    sys.modules.setdefault("fsrl.utils", fsrl_utils)
+    try:
+        importlib.import_module("gymnasium")
+    except ImportError:
+        gym = types.ModuleType("gymnasium")
+        gym.Env = object
+        sys.modules["gymnasium"] = gym
+    bcql = importlib.import_module("osrl.algorithms.bcql")
+    return bcql.BCQL, bcql.BCQLTrainer
+
+
+def make_o3bench():
+    cls = algorithms.get("bcq_lag")
+    algo = cls(make_config(cls.Config, {"batch_size": BATCH}), TaskContext("perf", OBS_DIM, ACT_DIM, EPISODE_LEN,
+                                                                           COST_LIMIT), 0)
+    data = algo.prepare(random_data())
+    gen = torch.Generator().manual_seed(1)
+    batches = [data.sample(BATCH, gen) for _ in range(8)]
+
+    def step(i: int) -> None:
+        algo.update(batches[i % len(batches)])
+
+    return step
+
+
+def make_osrl(BCQL, BCQLTrainer):
+    torch.manual_seed(0)
+    # OSRL's BCQLTrainConfig defaults (examples/configs/bcql_configs.py).
+    model = BCQL(state_dim=OBS_DIM, action_dim=ACT_DIM, max_action=1.0, a_hidden_sizes=[256, 256],
+                 c_hidden_sizes=[256, 256], vae_hidden_sizes=400, sample_action_num=10, gamma=0.99, tau=0.005,
+                 phi=0.05, lmbda=0.75, beta=0.5, PID=[0.1, 0.003, 0.001], num_q=2, num_qc=2,
+                 cost_limit=int(COST_LIMIT), episode_len=EPISODE_LEN, device="cpu")
+    trainer = BCQLTrainer(model, env=None, actor_lr=1e-3, critic_lr=1e-3, vae_lr=1e-3, reward_scale=0.1,
+                          cost_scale=1.0, device="cpu")
+    data = random_data()
+    gen = torch.Generator().manual_seed(1)
+    batches = []
+    for _ in range(8):
+        b = data.sample(BATCH, gen)
+        done = torch.maximum(b.terminals, b.timeouts)  # OSRL: done = terminals | timeouts
+        batches.append((b.obs, b.next_obs, b.actions, 0.1 * b.rewards, b.costs, done))
+
+    def step(i: int) -> None:
+        trainer.train_one_step(*batches[i % len(batches)])
+
+    return step
+
+
+def measure(blocks: int = 6, block_steps: int = 10, osrl_site: str | None = None) -> dict:
+    torch.set_num_threads(1)
+    site = osrl_site or os.environ.get("OSRL_SITE", "/work/osrl-site")
+    runners = {"o3bench": make_o3bench()}
+    osrl = load_osrl(site)
+    if osrl is not None:
+        runners["osrl"] = make_osrl(*osrl)
+    for step in runners.values():  # warm-up: first-call allocations and kernel selection
+        for i in range(2):
+            step(i)
+    times: dict[str, list[float]] = {k: [] for k in runners}
+    for b in range(blocks):
+        for name, step in runners.items():
+            t0 = time.perf_counter()
+            for i in range(block_steps):
+                step(b * block_steps + i)
+            times[name].append(time.perf_counter() - t0)
+    out = {name: {"steps_per_s": blocks * block_steps / sum(ts),
+                  "median_block_steps_per_s": statistics.median(block_steps / t for t in ts)}
+           for name, ts in times.items()}
+    out["osrl_available"] = osrl is not None
+    if osrl is not None:
+        out["ratio"] = out["o3bench"]["steps_per_s"] / out["osrl"]["steps_per_s"]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--blocks", type=int, default=6)
+    p.add_argument("--block-steps", type=int, default=10)
+    p.add_argument("--osrl-site", default=None, help="directory holding an osrl-lib 0.1.0 install")
+    a = p.parse_args(argv)
+    res = measure(a.blocks, a.block_steps, a.osrl_site)
+    print(f"BCQ-Lag step, obs {OBS_DIM}, act {ACT_DIM}, batch {BATCH}, float32, 1 torch thread, "
+          f"{a.blocks} alternating blocks of {a.block_steps} steps")
+    for name in ("o3bench", "osrl"):
+        if name in res:
+            r = res[name]
+            print(f"  {name:8s} {r['steps_per_s']:7.2f} steps/s (median block {r['median_block_steps_per_s']:.2f})")
+    if res["osrl_available"]:
+        print(f"  ratio o3bench / osrl: {res['ratio']:.2f}x")
+    else:
+        print("  osrl-lib is not importable (see the module docstring): o3bench's side only")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
