@@ -5,8 +5,9 @@ side by side in one process at the same shapes (obs 34, act 8, batch 512, OSRL's
     python -m bench.perf_bcq_lag [--blocks 6] [--block-steps 10] [--osrl-site DIR]
 
 The two run in alternating blocks of ``--block-steps`` steps, so load from other processes hits
-both alike; the rate of each is its steps over its summed block time, and the median block rate is
-shown too. OSRL comes from ``osrl-lib`` 0.1.0 installed beside the project, e.g.
+both alike; the rate of each is its steps over its summed block time (wall clock), with the median
+block rate and the steps per CPU-second of the process beside it (on a shared machine the last is
+the steadier figure). OSRL comes from ``osrl-lib`` 0.1.0 installed beside the project, e.g.
 
     pip install --target /work/osrl-site osrl-lib==0.1.0 --no-deps
 
@@ -132,14 +133,17 @@ def measure(blocks: int = 6, block_steps: int = 10, osrl_site: str | None = None
         for i in range(2):
             step(i)
     times: dict[str, list[float]] = {k: [] for k in runners}
+    cpu: dict[str, float] = {k: 0.0 for k in runners}
     for b in range(blocks):
         for name, step in runners.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for i in range(block_steps):
                 step(b * block_steps + i)
             times[name].append(time.perf_counter() - t0)
+            cpu[name] += time.process_time() - c0
     out = {name: {"steps_per_s": blocks * block_steps / sum(ts),
-                  "median_block_steps_per_s": statistics.median(block_steps / t for t in ts)}
+                  "median_block_steps_per_s": statistics.median(block_steps / t for t in ts),
+                  "steps_per_cpu_s": blocks * block_steps / cpu[name]}
            for name, ts in times.items()}
     out["osrl_available"] = osrl is not None
     if osrl is not None:
@@ -159,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("o3bench", "osrl"):
         if name in res:
             r = res[name]
-            print(f"  {name:8s} {r['steps_per_s']:7.2f} steps/s (median block {r['median_block_steps_per_s']:.2f})")
+            print(f"  {name:8s} {r['steps_per_s']:7.2f} steps/s (median block {r['median_block_steps_per_s']:.2f}; "
+                  f"{r['steps_per_cpu_s']:.2f} per CPU-second)")
     if res["osrl_available"]:
         print(f"  ratio o3bench / osrl: {res['ratio']:.2f}x")
     else:
