@@ -3,6 +3,7 @@ side by side in one process at the same shapes (obs 34, act 8, batch 512, OSRL's
 ``examples/configs/bcql_configs.py``), one torch thread, float32.
 
     python -m bench.perf_bcq_lag [--blocks 6] [--block-steps 10] [--osrl-site DIR]
+    python -m bench.perf_bcq_lag --parity [--cost-limit 0]   # same weights and noise: same losses?
 
 The two run in alternating blocks of ``--block-steps`` steps, so load from other processes hits
 both alike; the rate of each is its steps over its summed block time (wall clock), with the median
@@ -122,6 +123,93 @@ def make_osrl(BCQL, BCQLTrainer):
     return step
 
 
+class _Tape:
+    """Stands in for ``torch`` inside a module: ``randn``/``randn_like`` hand out prepared normals in
+    order (so both implementations see the same noise), everything else is torch itself."""
+
+    def __init__(self, draws: list[torch.Tensor]) -> None:
+        self.draws = list(draws)
+
+    def __getattr__(self, name):
+        return getattr(torch, name)
+
+    def _next(self, shape) -> torch.Tensor:
+        x = self.draws.pop(0)
+        if tuple(x.shape) != tuple(shape):
+            raise AssertionError(f"noise of shape {tuple(shape)} asked for, {tuple(x.shape)} prepared")
+        return x.clone()
+
+    def randn(self, *shape, generator=None, **kwargs):
+        return self._next(shape[0] if len(shape) == 1 and isinstance(shape[0], (tuple, list, torch.Size)) else shape)
+
+    def randn_like(self, t, **kwargs):
+        return self._next(t.shape)
+
+
+def check_parity(steps: int = 8, osrl_site: str | None = None, batch: int = 256, cost_limit: float = 0.0) -> list[dict]:
+    """o3bench's BCQ-Lag with OSRL's switches (``time_limits = "terminal"``, ``osrl_cost_backup``)
+    against OSRL's BCQL from the same weights and the same noise (OSRL's cost target replays the
+    reward target's candidates, which is what o3bench shares): per step, both sides' losses. A cost
+    limit of 0 makes every cost estimate a violation, so the PID multiplier and penalty take part."""
+    import algorithms.core.vae as o3_vae
+    from algorithms import bcq_lag
+
+    torch.set_num_threads(1)
+    osrl = load_osrl(osrl_site or os.environ.get("OSRL_SITE", "/work/osrl-site"))
+    if osrl is None:
+        raise SystemExit("osrl-lib is not importable (see the module docstring)")
+    BCQL, BCQLTrainer = osrl
+    osrl_net = sys.modules["osrl.common.net"]
+    stats: dict[str, float] = {}
+
+    class Capture:
+        def store(self, **kw):
+            stats.update({k: float(v) for k, v in kw.items()})
+
+    torch.manual_seed(0)
+    model = BCQL(state_dim=OBS_DIM, action_dim=ACT_DIM, max_action=1.0, a_hidden_sizes=[256, 256],
+                 c_hidden_sizes=[256, 256], vae_hidden_sizes=400, sample_action_num=10, gamma=0.99, tau=0.005,
+                 phi=0.05, lmbda=0.75, beta=0.5, PID=[0.1, 0.003, 0.001], num_q=2, num_qc=2,
+                 cost_limit=cost_limit, episode_len=EPISODE_LEN, device="cpu")
+    trainer = BCQLTrainer(model, env=None, logger=Capture(), actor_lr=1e-3, critic_lr=1e-3, vae_lr=1e-3)
+    cls = algorithms.get("bcq_lag")
+    algo = cls(make_config(cls.Config, {"batch_size": batch, "time_limits": "terminal", "osrl_cost_backup": True}),
+               TaskContext("parity", OBS_DIM, ACT_DIM, EPISODE_LEN, cost_limit), 0)
+    data = algo.prepare(random_data())
+    with torch.no_grad():  # the same weights on both sides
+        v, ov = algo.vae, model.vae
+        for mine, theirs in zip([v.encoder[0], v.encoder[2], v.mean, v.log_std, v.decoder[0], v.decoder[2], v.decoder[4]],
+                                [ov.e1, ov.e2, ov.mean, ov.log_std, ov.d1, ov.d2, ov.d3]):
+            mine.load_state_dict(theirs.state_dict())
+        for mine, theirs in zip([m for m in algo.actor.net if isinstance(m, torch.nn.Linear)],
+                                [m for m in model.actor.pi if isinstance(m, torch.nn.Linear)]):
+            mine.load_state_dict(theirs.state_dict())
+        heads = [*model.critic.q1_nets, *model.critic.q2_nets, *model.cost_critic.q1_nets, *model.cost_critic.q2_nets]
+        algo.critic.load_from_mlps(heads)
+        algo.actor_target.load_state_dict(algo.actor.state_dict())
+        algo.critic_target.load_state_dict(algo.critic.state_dict())
+    latent, n = algo.vae.latent_dim, algo.config.num_samples
+    gen = torch.Generator().manual_seed(1)
+    rows = []
+    for step in range(steps):
+        b = data.sample(batch, gen)
+        eps, zc, za = (torch.randn(batch, latent, generator=gen), torch.randn(batch * n, latent, generator=gen),
+                       torch.randn(batch, latent, generator=gen))
+        chunks = list(zc.split(bcq_lag.TARGET_CHUNK * n))
+        osrl_net.torch, o3_vae.torch = _Tape([eps, zc, zc, za]), _Tape([eps, *chunks, za])
+        try:
+            done = torch.maximum(b.terminals, b.timeouts)
+            trainer.train_one_step(b.obs, b.next_obs, b.actions, 0.1 * b.rewards, b.costs, done)
+            mine = algo.update(b)
+        finally:
+            osrl_net.torch = o3_vae.torch = torch
+        rows.append({"step": step, **{k: (mine[k], stats[o]) for k, o in (
+            ("vae_loss", "loss/loss_vae"), ("reward_critic_loss", "loss/critic_loss"),
+            ("cost_critic_loss", "loss/cost_critic_loss"), ("actor_loss", "loss/actor_loss"),
+            ("multiplier", "loss/lagrangian"))}})
+    return rows
+
+
 def measure(blocks: int = 6, block_steps: int = 10, osrl_site: str | None = None) -> dict:
     torch.set_num_threads(1)
     site = osrl_site or os.environ.get("OSRL_SITE", "/work/osrl-site")
@@ -156,7 +244,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blocks", type=int, default=6)
     p.add_argument("--block-steps", type=int, default=10)
     p.add_argument("--osrl-site", default=None, help="directory holding an osrl-lib 0.1.0 install")
+    p.add_argument("--cost-limit", type=float, default=0.0, help="the cost limit of --parity")
+    p.add_argument("--parity", action="store_true",
+                   help="instead of timing: compare losses with OSRL's from the same weights and noise")
     a = p.parse_args(argv)
+    if a.parity:
+        worst = 0.0
+        for row in check_parity(osrl_site=a.osrl_site, cost_limit=a.cost_limit):
+            cells = []
+            for k, pair in row.items():
+                if k == "step":
+                    continue
+                mine, theirs = pair
+                rel = abs(mine - theirs) / max(abs(theirs), 1e-8)
+                worst = max(worst, rel if abs(theirs) > 1e-6 else abs(mine - theirs))
+                cells.append(f"{k} {mine:.6g} / {theirs:.6g}")
+            print(f"step {row['step']}: " + ", ".join(cells))
+        print(f"largest relative difference o3bench / OSRL: {worst:.2e}")
+        return 0
     res = measure(a.blocks, a.block_steps, a.osrl_site)
     print(f"BCQ-Lag step, obs {OBS_DIM}, act {ACT_DIM}, batch {BATCH}, float32, 1 torch thread, "
           f"{a.blocks} alternating blocks of {a.block_steps} steps")

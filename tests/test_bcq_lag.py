@@ -229,3 +229,18 @@ def test_cli_runs_bcq_lag_on_two_tasks(tmp_path, tiny_datasets, capsys):
         assert r["algorithm"] == "bcq_lag" and r["status"] == "ok"
         assert r["config"]["vae_hidden"] == 400 and r["config"]["time_limits"] == "bootstrap"
         assert r["algorithm_report"]["threshold"]["time_limits"] == "bootstrap"
+
+
+def test_matches_osrls_own_code_from_the_same_weights_and_noise():
+    """With OSRL's switches on, one step after another gives OSRL's BCQL losses (osrl-lib 0.1.0 beside
+    the project, see bench/perf_bcq_lag.py; skipped without it)."""
+    import os
+
+    from bench import perf_bcq_lag
+
+    site = os.environ.get("OSRL_SITE", "/work/osrl-site")
+    if perf_bcq_lag.load_osrl(site) is None:
+        pytest.skip(f"osrl-lib 0.1.0 is not installed at {site} (OSRL_SITE)")
+    for row in perf_bcq_lag.check_parity(steps=3, osrl_site=site, batch=64):
+        for key, (mine, theirs) in ((k, v) for k, v in row.items() if k != "step"):
+            assert mine == pytest.approx(theirs, rel=1e-4, abs=1e-6), (row["step"], key)
