@@ -129,7 +129,7 @@ def _adam(params, lr: float) -> torch.optim.Adam:
 
 
 # Next states per target chunk: keeps the (heads x candidates x hidden) activations at a few MB,
-# in cache and in reused memory instead of fresh pages each step (measured in bench/perf_bcq_lag.py).
+# in cache and in reused memory instead of fresh pages each step (chosen with bench/perf_bcq_lag.py).
 TARGET_CHUNK = 128
 
 

@@ -1,10 +1,12 @@
 """Critic ensembles: N Q(s, a) heads evaluated as one batched module.
 
 Why one module and not N MLPs: the safe-RL baselines evaluate many critics at once (BCQ-Lag four
-reward and four cost heads at 10 candidate actions per state; CAPS and CCAC ensembles), and N
-small matrix products issued one by one from Python leave the CPU idle between kernels. Here each
+reward and four cost heads at 10 candidate actions per state; CAPS and CCAC ensembles). Here each
 layer's weights are stacked into one (N, in, out) tensor and a layer is one ``torch.baddbmm``, so
-every head's forward and backward is a single kernel per layer whatever N is. Heads share no
+the heads' forward and backward are one kernel per layer whatever N is, the Python and dispatch
+cost does not grow with N, and reward and cost heads that share an input are scored by one call.
+(At BCQ-Lag's 5,120 candidate rows the products themselves dominate and the batched form runs at
+the speed of N ``Linear`` stacks; docs/performance.md.) Heads share no
 parameters, so a loss summed over heads trains each exactly as a separate MLP would be trained
 (and one Adam over the stacked tensors equals N Adams: Adam is elementwise).
 
