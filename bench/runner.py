@@ -51,8 +51,9 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
         store.put(record)
         summary[record["status"]] += 1
         if record["status"] == "ok":
+            reward = record["normalized_reward"]  # None where the task has no reference returns (HumanoidVelocity)
             log(f"done   {record['label']}/{record['task']}/k{record['cost_limit']:g}/s{record['seed']}: "
-                f"reward {record['normalized_reward']:.3f} cost {record['normalized_cost']:.3f} "
+                f"reward {'n/a' if reward is None else format(reward, '.3f')} cost {record['normalized_cost']:.3f} "
                 f"({record['run']['wall_seconds']:.0f}s)")
         else:
             log(f"FAILED {record['label']}/{record['task']}/k{record['cost_limit']:g}/s{record['seed']}: "
