@@ -244,3 +244,24 @@ def test_matches_osrls_own_code_from_the_same_weights_and_noise():
     for row in perf_bcq_lag.check_parity(steps=3, osrl_site=site, batch=64):
         for key, (mine, theirs) in ((k, v) for k, v in row.items() if k != "step"):
             assert mine == pytest.approx(theirs, rel=1e-4, abs=1e-6), (row["step"], key)
+
+
+def test_a_priced_cost_pushes_the_perturbation_towards_cheaper_actions():
+    """Reward 0, cost 1 whenever act0 > 0, limit 0: the multiplier is active, so the actor's only
+    incentive is -lambda Q_c, and the perturbation must move act0 down (never up) from the VAE's action."""
+    rng = np.random.default_rng(7)
+    n = 2000
+    obs = rng.normal(size=(n, 4)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[49::50] = True
+    data = TransitionData(obs, act, np.zeros(n, np.float32), (act[:, 0] > 0).astype(np.float32),
+                          np.roll(obs, -1, 0), np.zeros(n, bool), timeouts)
+    algo, data = _algo({"pid_kp": 10.0, "actor_lr": 3e-3, "critic_lr": 3e-3}, cost_limit=0.0, data=data)
+    metrics = _train(algo, data, 300)
+    assert metrics[-1]["multiplier"] > 1.0
+    with torch.no_grad():
+        states = data.obs[:512]
+        base = algo.vae.decode(states, generator=torch.Generator().manual_seed(0))
+        shift = algo.actor(states, base) - base
+    assert float(shift[:, 0].mean()) < -0.01  # of at most phi = 0.05
