@@ -29,7 +29,8 @@ from tasks.datasets import filters as dataset_filters
 from tasks.datasets.builder import resolve
 from tasks.datasets.io import file_sha256, load_dataset
 
-CHECKPOINT_FORMAT = 1
+# 2: O3SRL's oracle critics are one CriticEnsemble (format 1 held a TwinQ per critic).
+CHECKPOINT_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -97,7 +98,8 @@ def _load_checkpoint(path: Path, log) -> dict | None:
     try:
         state = torch.load(path, weights_only=True)
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError("not an o3bench checkpoint of format 1")
+            found = state.get("format") if isinstance(state, dict) else None
+            raise ValueError(f"not an o3bench checkpoint of format {CHECKPOINT_FORMAT} (found format {found})")
         return state
     except Exception as e:  # corrupt, truncated, or foreign: restart the cell, keep the file for inspection
         bad = path.with_name(path.name + ".corrupt")

@@ -207,8 +207,9 @@ def test_cost_read_twin_max_is_pessimistic_for_the_cost_critic_only():
     with torch.no_grad():
         obs = oracle.normalise(states)
         pi = oracle.actor(obs)
-        c1, c2 = oracle.critics["cost"](obs, pi)
-        r1, r2 = oracle.critics["reward"](obs, pi)
+        twins = oracle.twins(obs, pi)
+        c1, c2 = twins["cost"]
+        r1, r2 = twins["reward"]
     assert oracle.value(states, "cost") == pytest.approx(float(torch.maximum(c1, c2).mean()), rel=1e-6)
     assert oracle.value(states, "reward") == pytest.approx(float(torch.minimum(r1, r2).mean()), rel=1e-6)
     plain = _o3srl({"critic_mode": "separate", "cost_read_twin": "min"}, cost_limit=5.0, steps=40)
@@ -315,7 +316,7 @@ def test_iql_value_is_an_upper_expectile_of_q():
     batch = _data(cost=0.0).sample(512, torch.Generator().manual_seed(0))
     obs = algo.oracle.normalise(batch.obs)
     with torch.no_grad():
-        q_target = torch.minimum(*algo.oracle.critic_targets["shaped"](obs, batch.actions))
+        q_target = torch.minimum(*algo.oracle.twins(obs, batch.actions, target=True)["shaped"])
         v = algo.oracle.values["shaped"](obs).squeeze(-1)
         pi = algo.oracle.actor(obs)
     assert float((q_target > v).float().mean()) < 0.4

@@ -116,8 +116,8 @@ def test_lambda_bc_is_set_by_the_reward_critic_alone():
     with torch.no_grad():
         obs = oracle.normalise(b.obs)
         pi = oracle.actor(obs)
-        q_r = oracle.critics["reward"].q1(torch.cat([obs, pi], -1)).squeeze(-1)
-        q_c = torch.maximum(*oracle.critics["cost"](obs, pi))
+        q_r = oracle.twins(obs, pi)["reward"][0]  # TD3's actor follows the first twin
+        q_c = torch.maximum(*oracle.twins(obs, pi)["cost"])
         lam = 3.0
         expected = -(2.5 / q_r.abs().mean()) * (q_r - lam * q_c).mean() + ((pi - b.actions) ** 2).mean()
     out = oracle.update(b, {"reward": b.rewards, "cost": b.costs + 7.0}, {"reward": 1.0, "cost": -lam})
@@ -274,8 +274,8 @@ def test_the_cost_target_twin_rule_is_the_backup_s(rule):
         next_act = (oracle.actor_target(nxt) + noise).clamp(-1.0, 1.0)
         expected = torch.zeros(())
         for name, rule_of in (("reward", torch.minimum), ("cost", combine[rule])):
-            target = b.rewards + 0.99 * b.not_done("bootstrap") * rule_of(*oracle.critic_targets[name](nxt, next_act))
-            q1, q2 = oracle.critics[name](obs, b.actions)
+            target = b.rewards + 0.99 * b.not_done("bootstrap") * rule_of(*oracle.twins(nxt, next_act, target=True)[name])
+            q1, q2 = oracle.twins(obs, b.actions)[name]
             expected = expected + ((q1 - target) ** 2).mean() + ((q2 - target) ** 2).mean()
     out = oracle.update(b, {"reward": b.rewards, "cost": b.rewards}, {"reward": 1.0, "cost": -1.0})
     assert float(out["critic_loss"]) == pytest.approx(float(expected), rel=1e-5)

@@ -98,7 +98,7 @@ def test_native_gaussian_actor_loss_is_weighted_log_likelihood():
     obs = o.normalise(b.obs)
     with torch.no_grad():
         o.actor.log_std.copy_(torch.tensor([-0.5, 0.1, 0.3]))
-        adv = torch.minimum(*o.critic_targets["shaped"](obs, b.actions)) - o.values["shaped"](obs).squeeze(-1)
+        adv = torch.minimum(*o.twins(obs, b.actions, target=True)["shaped"]) - o.values["shaped"](obs).squeeze(-1)
         w = torch.exp(3.0 * adv).clamp(max=100.0)
         mean = torch.tanh(o.actor.net(obs))
         std = o.actor.log_std.exp()
@@ -166,8 +166,8 @@ def _copy_native_into(native, trl):
     trl.value_net.load_state_dict(native.values["shaped"].state_dict())  # and loss.value_network_params
     for online, target in ((native.critics, loss.qvalue_network_params),
                            (native.critic_targets, loss.target_qvalue_network_params)):
-        for i, head in enumerate((online["shaped"].q1, online["shaped"].q2)):
-            for name, p in head.named_parameters():
+        for i in range(2):  # the "shaped" critic's twins are heads 0 and 1 of the ensemble
+            for name, p in online.head_state(i).items():
                 target.get(_q_key(name))[i].copy_(p)
 
 
@@ -182,8 +182,8 @@ def _flat(native, trl):
         a["v." + name], b["v." + name] = p, loss.value_network_params.get(("module", *name.split(".")))
     for tag, online, stacked in (("q", native.critics, loss.qvalue_network_params),
                                  ("q_t", native.critic_targets, loss.target_qvalue_network_params)):
-        for i, head in enumerate((online["shaped"].q1, online["shaped"].q2)):
-            for name, p in head.named_parameters():
+        for i in range(2):
+            for name, p in online.head_state(i).items():
                 a[f"{tag}{i + 1}.{name}"], b[f"{tag}{i + 1}.{name}"] = p, stacked.get(_q_key(name))[i]
     return a, b
 
@@ -210,7 +210,7 @@ def test_same_losses_and_steps_as_the_native_oracle_with_copied_weights(beta):
     if beta > 3:
         obs = native.normalise(batch.obs)
         with torch.no_grad():
-            adv = torch.minimum(*native.critic_targets["shaped"](obs, batch.actions)) - native.values["shaped"](obs).squeeze(-1)
+            adv = torch.minimum(*native.twins(obs, batch.actions, target=True)["shaped"]) - native.values["shaped"](obs).squeeze(-1)
         assert 0 < float((torch.exp(beta * adv) > 100).float().mean()) < 1
     start = {k: p.detach().clone() for k, p in _flat(native, trl)[0].items()}
     for step in range(4):

@@ -72,8 +72,8 @@ def _copy_native_into(native, trl):
         loss.target_actor_network_params.get(("module", *name.split("."))).copy_(p)
     for online, target in ((native.critics, loss.qvalue_network_params),
                            (native.critic_targets, loss.target_qvalue_network_params)):
-        for i, head in enumerate((online["shaped"].q1, online["shaped"].q2)):
-            for name, p in head.named_parameters():
+        for i in range(2):  # the "shaped" critic's twins are heads 0 and 1 of the ensemble
+            for name, p in online.head_state(i).items():
                 target.get(_q_key(name))[i].copy_(p)
 
 
@@ -88,8 +88,8 @@ def _flat(native, trl):
         b["actor_t." + name] = loss.target_actor_network_params.get(("module", *name.split(".")))
     for tag, online, stacked in (("q", native.critics, loss.qvalue_network_params),
                                  ("q_t", native.critic_targets, loss.target_qvalue_network_params)):
-        for i, head in enumerate((online["shaped"].q1, online["shaped"].q2)):
-            for name, p in head.named_parameters():
+        for i in range(2):
+            for name, p in online.head_state(i).items():
                 a[f"{tag}{i + 1}.{name}"], b[f"{tag}{i + 1}.{name}"] = p, stacked.get(_q_key(name))[i]
     return a, b
 

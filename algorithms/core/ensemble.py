@@ -105,6 +105,12 @@ class CriticEnsemble(nn.Module):
     def linear_layers(self) -> list[EnsembleLinear]:
         return [*self.hidden_layers, self.out]
 
+    def head_state(self, h: int) -> dict[str, torch.Tensor]:
+        """Head ``h``'s weights named as ``networks.mlp`` names its layers ("0.weight" as (out, in),
+        "0.bias", "2.weight", ...): views into the stacked tensors, not copies."""
+        return {name: t for i, layer in enumerate(self.linear_layers())
+                for name, t in ((f"{2 * i}.weight", layer.weight[h].T), (f"{2 * i}.bias", layer.bias[h, 0]))}
+
     @torch.no_grad()
     def load_from_mlps(self, mlps: Sequence[nn.Module]) -> "CriticEnsemble":
         """Copy the weights of N separate MLPs (``nn.Sequential`` of Linear and activations, as

@@ -15,7 +15,8 @@ import torch
 import torch.nn.functional as F
 
 from algorithms.core.budget import check_time_limits
-from algorithms.core.networks import DeterministicActor, TwinQ, mlp, soft_update
+from algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
+from algorithms.core.networks import DeterministicActor, TwinQ, mlp
 from algorithms.core.sampling import Batch
 
 TWIN_RULES = ("min", "mean", "max")
@@ -32,6 +33,11 @@ def combine_twins(rule: str, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor
 
 class Oracle:
     """What every oracle shares: named critics, the actor, state normalisation, re-initialisation.
+
+    The critics are twins (clipped double Q), all of them heads of one ``CriticEnsemble``: critic i
+    of ``critic_names`` owns heads 2i and 2i + 1, so reward and cost twins are scored by one batched
+    call per layer (``twins``). They are drawn as separate ``TwinQ`` MLPs and copied in, so a seed
+    gives the same initial weights as separate networks would.
 
     Subclasses take their own hyperparameters as keyword arguments and build their networks in
     ``_build`` (called under a seeded RNG, so re-initialisation is reproducible).
@@ -69,15 +75,27 @@ class Oracle:
         with torch.random.fork_rng():
             torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
             self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
-            self.critics = torch.nn.ModuleDict({n: TwinQ(self.obs_dim, self.act_dim, self.hidden)
-                                                for n in self.critic_names})
+            twins = [TwinQ(self.obs_dim, self.act_dim, self.hidden) for _ in self.critic_names]
             self._build()
-        self.critic_targets = copy.deepcopy(self.critics)
+            self.critics = CriticEnsemble(self.obs_dim, self.act_dim, 2 * len(twins), self.hidden).load_from_mlps(
+                [q for twin in twins for q in (twin.q1, twin.q2)])
+        self.critic_targets = frozen_copy(self.critics)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.lr)
         self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=self.lr)
 
     def _build(self) -> None:
         """Networks beyond the actor and the twin critics."""
+
+    def twins(self, obs: torch.Tensor, act: torch.Tensor, target: bool = False) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+        """Every critic's two heads at (obs, act), from one call of the ensemble (or of its target copy)."""
+        q = (self.critic_targets if target else self.critics)(obs, act).view(len(self.critic_names), 2, -1)
+        return {n: (q[i, 0], q[i, 1]) for i, n in enumerate(self.critic_names)}
+
+    def twin_loss(self, obs: torch.Tensor, act: torch.Tensor, targets: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Sum over critics and twins of the MSE to each critic's target (one ensemble call)."""
+        q = self.critics(obs, act).view(len(self.critic_names), 2, -1)
+        y = torch.stack([targets[n] for n in self.critic_names]).unsqueeze(1)
+        return (q - y).pow(2).mean(-1).sum()
 
     def twin_target(self, critic: str, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
         """The twins of ``critic`` combined as its bootstrap target reads them."""
@@ -128,12 +146,9 @@ class TD3BCOracle(Oracle):
             noise = torch.randn(batch.actions.shape, generator=self.generator) * self.policy_noise
             next_act = (self.actor_target(next_obs) + noise.clamp(-self.noise_clip, self.noise_clip)).clamp(-1.0, 1.0)
             not_done = batch.not_done(self.time_limits)
-            targets = {n: signals[n] + self.gamma * not_done
-                       * self.twin_target(n, *self.critic_targets[n](next_obs, next_act)) for n in self.critic_names}
-        critic_loss = torch.zeros(())
-        for n in self.critic_names:
-            q1, q2 = self.critics[n](obs, batch.actions)
-            critic_loss = critic_loss + F.mse_loss(q1, targets[n]) + F.mse_loss(q2, targets[n])
+            next_q = self.twins(next_obs, next_act, target=True)
+            targets = {n: signals[n] + self.gamma * not_done * self.twin_target(n, *next_q[n]) for n in self.critic_names}
+        critic_loss = self.twin_loss(obs, batch.actions, targets)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
@@ -141,9 +156,12 @@ class TD3BCOracle(Oracle):
         self.updates += 1
         if self.updates % self.policy_freq == 0:
             pi = self.actor(obs)
+            # The actor's gradient needs no critic weight gradients (they would be discarded).
+            set_requires_grad(self.critics, False)
+            q_pi = self.twins(obs, pi)
+            set_requires_grad(self.critics, True)
             # TD3's actor follows Q1; a critic read another way (a cost critic's max) follows that rule.
-            terms = {n: w * (self.critics[n].q1(torch.cat([obs, pi], -1)).squeeze(-1) if self.read_twin[n] == "min"
-                             else self.twin_read(n, *self.critics[n](obs, pi)))
+            terms = {n: w * (q_pi[n][0] if self.read_twin[n] == "min" else self.twin_read(n, *q_pi[n]))
                      for n, w in actor_weights.items() if w != 0.0}
             zero = torch.zeros(len(obs))
             q = sum(terms.values(), zero)  # all weights zero: pure behaviour cloning
@@ -153,8 +171,7 @@ class TD3BCOracle(Oracle):
             self.actor_opt.zero_grad(set_to_none=True)
             actor_loss.backward()
             self.actor_opt.step()
-            soft_update(self.actor_target, self.actor, self.tau)
-            soft_update(self.critic_targets, self.critics, self.tau)
+            soft_update_([self.actor_target, self.critic_targets], [self.actor, self.critics], self.tau)
             out["actor_loss"] = actor_loss.detach()
         return out
 
@@ -162,7 +179,7 @@ class TD3BCOracle(Oracle):
     def value(self, states: torch.Tensor, critic: str) -> float:
         """Mean over ``states`` (raw, unnormalised) of one critic's Q(s, pi(s)), twins read by its read rule."""
         obs = self.normalise(states)
-        return float(self.twin_read(critic, *self.critics[critic](obs, self.actor(obs))).mean())
+        return float(self.twin_read(critic, *self.twins(obs, self.actor(obs))[critic]).mean())
 
     def modules(self) -> dict:
         return {**super().modules(), "actor_target": self.actor_target}
@@ -246,22 +263,23 @@ class IQLOracle(Oracle):
         obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
         not_done = batch.not_done(self.time_limits)
         value_loss = torch.zeros(())
-        critic_loss = torch.zeros(())
         advantage = torch.zeros(len(obs))
+        with torch.no_grad():
+            q_data = self.twins(obs, batch.actions, target=True)
+        targets = {}
         for n in self.critic_names:
             with torch.no_grad():
-                q_target = self.twin_target(n, *self.critic_targets[n](obs, batch.actions))
+                q_target = self.twin_target(n, *q_data[n])
                 next_v = self.values[n](next_obs).squeeze(-1)
             v = self.values[n](obs).squeeze(-1)
             diff = q_target - v
             weight = torch.where(diff > 0, self.expectile, 1.0 - self.expectile)
             value_loss = value_loss + (weight * diff.pow(2)).mean()
-            target = signals[n] + self.gamma * not_done * next_v
-            q1, q2 = self.critics[n](obs, batch.actions)
-            critic_loss = critic_loss + F.mse_loss(q1, target) + F.mse_loss(q2, target)
+            targets[n] = signals[n] + self.gamma * not_done * next_v
             w = actor_weights.get(n, 0.0)
             if w != 0.0:
                 advantage = advantage + w * diff.detach()
+        critic_loss = self.twin_loss(obs, batch.actions, targets)
         self.value_opt.zero_grad(set_to_none=True)
         value_loss.backward()
         self.value_opt.step()
@@ -276,7 +294,7 @@ class IQLOracle(Oracle):
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
-        soft_update(self.critic_targets, self.critics, self.tau)
+        soft_update_([self.critic_targets], [self.critics], self.tau)
         self.updates += 1
         return {"critic_loss": critic_loss.detach(), "value_loss": value_loss.detach(), "actor_loss": actor_loss.detach()}
 
@@ -286,7 +304,7 @@ class IQLOracle(Oracle):
         obs = self.normalise(states)
         if self.iql_feedback == "state_value":
             return float(self.values[critic](obs).mean())
-        return float(self.twin_read(critic, *self.critics[critic](obs, self.actor(obs))).mean())
+        return float(self.twin_read(critic, *self.twins(obs, self.actor(obs))[critic]).mean())
 
     def modules(self) -> dict:
         return {**super().modules(), "values": self.values, "value_opt": self.value_opt}
