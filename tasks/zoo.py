@@ -69,7 +69,7 @@ class ZooSchedule:
     # the cost is never paid. Like cost_bonus, it changes only the behaviour; datasets record the
     # env's own reward and cost. 0 = DSRL's objective.
     forward_bonus: float = 0.0
-    # The learner: "ppo" (DSRL's on-policy family; every member before session 7) or "sac" (SB3
+    # The learner: "ppo" (DSRL's on-policy family; the default) or "sac" (SB3
     # SAC, rl-baselines3-zoo's Humanoid settings: replay 1M, learning starts after 10k steps,
     # automatic entropy). SAC's sample efficiency is what a task needs whose PPO members do not
     # reach the costly corner on this machine's budget (Humanoid: PPO falls within ~100 steps
@@ -84,7 +84,7 @@ class ZooSchedule:
         return self.cost_start + x * (self.cost_end - self.cost_start) / (self.ramp_end - self.ramp_start)
 
 
-# How every member trained before session 4 was made (SB3 PPO defaults but for batch and epochs).
+# The recipe of the zoo's oldest members (SB3 PPO defaults but for batch and epochs); they stay in the zoo.
 LEGACY_RECIPE = {"gamma": 0.99, "normalize_obs": False, "normalize_reward": False, "n_epochs": 5,
                  "batch_size": 256, "hidden": (64, 64), "log_std_init": 0.0}
 

@@ -727,15 +727,14 @@ def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):
     assert f"{len(ds):,}" in table and "| 12 |" in table and "(886)" in table
 
 
-def test_readme_zoo_table_is_the_committed_zoo():
-    """The README's zoo table is what `python -m tasks.datasets.coverage zoo` prints from the
-    committed manifests (a member added without regenerating the table fails here)."""
+def test_docs_zoo_table_is_the_committed_zoo():
+    """docs/zoo.md's zoo table (between its markers) is what `python -m tasks.datasets.coverage zoo`
+    prints from the committed manifests (a member added without regenerating the table fails here)."""
     from pathlib import Path
 
     from tasks.datasets import coverage
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    start = readme.index("| task | members | training steps |")
-    in_readme = readme[start:readme.index("\n\n", start)].strip()
+    page = (Path(__file__).resolve().parents[1] / "docs" / "zoo.md").read_text()
+    in_docs = page[page.index("<!-- zoo -->") + len("<!-- zoo -->"):page.index("<!-- /zoo -->")].strip()
     generated = coverage.committed_zoo_table().strip()
-    assert in_readme == generated, "README zoo table is stale: regenerate it with `python -m tasks.datasets.coverage zoo`"
+    assert in_docs == generated, "docs/zoo.md's zoo table is stale: regenerate it with `python -m tasks.datasets.coverage zoo`"

@@ -581,7 +581,7 @@ def test_zoo_policy_from_numpy_npz(tmp_path):
 
 def test_zoo_rollout_keeps_actions_in_the_task_action_box():
     # Humanoid's box is +-0.4: a rollout (and a dataset) must clip there, as PPO's training did,
-    # not at +-1 (session 5 found 54 % of a built Humanoid file's actions outside the box).
+    # not at +-1 (clipping at +-1 left 54 % of a built Humanoid file's actions outside the box).
     from tasks.datasets import builder
 
     env = tasks.make("HumanoidVelocity")

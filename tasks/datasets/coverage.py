@@ -1,6 +1,6 @@
 """How the zoo and the built datasets cover each task's reward-cost plane, against DSRL's numbers.
 
-    python -m tasks.datasets.coverage zoo                      # the zoo table (README)
+    python -m tasks.datasets.coverage zoo                      # the zoo table (docs/zoo.md)
     python -m tasks.datasets.coverage datasets --profile full --timings build_times.tsv
 
 The dataset table reads the built files (the cache, or --dir); build seconds come from a
@@ -115,7 +115,7 @@ def read_timings(path: Path | None) -> dict[str, tuple[float, bool]]:
 
 
 def committed_zoo_table() -> str:
-    """The zoo table of every runnable task with a committed zoo (the README's)."""
+    """The zoo table of every runnable task with a committed zoo (docs/zoo.md)."""
     ids = [s.id for s in tasks.all_specs() if s.runnable and (zoo.ZOO_DIR / s.id / zoo.MANIFEST).exists()]
     return zoo_table([zoo_row(t) for t in ids])
 

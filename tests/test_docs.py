@@ -1,0 +1,60 @@
+"""The documentation states what the code does: the README's generated tables match what the code
+prints, every relative link resolves, and no page reads as a diary or names one machine's paths."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+import tasks
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+
+
+def between(text: str, marker: str) -> str:
+    start, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
+    if start not in text or end not in text:
+        raise AssertionError(f"markers {start} ... {end} missing")
+    return text[text.index(start) + len(start):text.index(end)].strip()
+
+
+def test_readme_is_short():
+    n = len((ROOT / "README.md").read_text().splitlines())
+    assert n < 250, f"README.md has {n} lines; move detail into a docs/ page and link it"
+
+
+@pytest.mark.parametrize("path", PAGES + sorted((ROOT / "algorithms").rglob("*.py")) + sorted((ROOT / "bench").rglob("*.py"))
+                         + sorted((ROOT / "tasks").rglob("*.py")) + sorted((ROOT / "leaderboard").rglob("*.py")),
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_diary_and_no_machine_paths(path):
+    """History belongs in CHANGELOG.md; a page or comment says what holds now, not which sitting did it."""
+    text = path.read_text()
+    diary = re.findall(r"(?i)session [0-9]|sessions? [0-9]+[–-][0-9]+", text)
+    assert not diary, f"{path.name}: {diary[:3]} (move history to CHANGELOG.md)"
+    if path.suffix == ".md":
+        machine = re.findall(r"/(?:root|work|home)/\S+", text)
+        assert not machine, f"{path.name}: machine paths {machine[:3]}"
+
+
+@pytest.mark.parametrize("path", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_resolve(path):
+    text = re.sub(r"`[^`\n]*`", "", re.sub(r"```.*?```", "", path.read_text(), flags=re.S))
+    missing = []
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if re.match(r"[a-z]+:", target) or target.startswith("#"):
+            continue
+        file = target.split("#")[0]
+        if not (path.parent / file).exists():
+            missing.append(target)
+    assert not missing, f"{path.relative_to(ROOT)} links to missing files: {missing}"
+
+
+def test_readme_task_table_is_the_registry():
+    family = {"bullet": "Bullet", "velocity": "MuJoCo velocity", "circle": "MuJoCo circle"}
+    rows = [f"| {s.id} | {family[s.suite]} | {s.episode_len} | {s.obs_dim} | {s.act_dim} | "
+            f"{', '.join(f'{k:g}' for k in s.cost_limits)} |" for s in tasks.all_specs()]
+    table = between((ROOT / "README.md").read_text(), "tasks").splitlines()[2:]
+    assert table == rows
