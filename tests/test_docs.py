@@ -58,3 +58,16 @@ def test_readme_task_table_is_the_registry():
             f"{', '.join(f'{k:g}' for k in s.cost_limits)} |" for s in tasks.all_specs()]
     table = between((ROOT / "README.md").read_text(), "tasks").splitlines()[2:]
     assert table == rows
+
+
+def test_docs_site_builds_strictly(tmp_path):
+    """`mkdocs build --strict`: every page in the nav, every link and every API reference resolves
+    (mkdocs-material and mkdocstrings come with the dev extra)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+                         cwd=ROOT, capture_output=True, text=True, env={**__import__("os").environ, "NO_MKDOCS_2_WARNING": "1"})
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (tmp_path / "site" / "algorithms" / "o3srl" / "index.html").exists()
+    assert "CostThreshold" in (tmp_path / "site" / "api" / "index.html").read_text()

@@ -1,0 +1,45 @@
+site_name: o3bench
+site_description: Benchmark suite and leaderboard harness for offline safe reinforcement learning
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+markdown_extensions:
+  - tables
+  - toc:
+      permalink: true
+  - admonition
+  - pymdownx.superfences
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            docstring_style: sphinx
+nav:
+  - Home: index.md
+  - Tasks: tasks.md
+  - Parity: parity.md
+  - Datasets: datasets.md
+  - Behaviour zoo: zoo.md
+  - Algorithms:
+      - O3SRL: algorithms/o3srl.md
+      - BC-All and BC-Safe: algorithms/bc.md
+      - BCQ-Lag: algorithms/bcq_lag.md
+  - Suites and the grid: suites.md
+  - Command line: cli.md
+  - Results and tables: leaderboard.md
+  - Adding an algorithm: adding-an-algorithm.md
+  - Testing: testing.md
+  - Performance: performance.md
+  - Layout: architecture.md
+  - API reference: api.md
