@@ -43,3 +43,8 @@ nav:
   - Performance: performance.md
   - Layout: architecture.md
   - API reference: api.md
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
