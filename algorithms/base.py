@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -37,6 +38,45 @@ class BaseConfig:
             raise ValueError(f"total_steps must be >= 1, got {self.total_steps}")
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma} (1 - gamma divides the cost thresholds)")
+        # Conventions every algorithm's fields follow: `lr` / `*_lr` are learning rates, `hidden` /
+        # `*_hidden` layer widths.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if (f.name == "lr" or f.name.endswith("_lr")) and isinstance(value, float) and not (
+                    math.isfinite(value) and value > 0):
+                raise ValueError(f"{f.name} must be a finite learning rate > 0, got {value}")
+            if (f.name == "hidden" or f.name.endswith("_hidden")) and isinstance(value, int) and value < 1:
+                raise ValueError(f"{f.name} must be a layer width >= 1, got {value}")
+
+
+def _typed(owner: str, name: str, default: Any, value: Any) -> Any:
+    """An override checked against its default's type: a boolean takes only true/false, an integer
+    only a whole number, a float any number but NaN (ints become floats, as TOML and the CLI write 5
+    for 5.0), a string a string (or a number, kept as its text). Options whose default is None are
+    not checked."""
+    def refuse(kind: str) -> ValueError:
+        return ValueError(f"option {name!r} of {owner} takes {kind}, got {value!r} ({type(value).__name__})")
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise refuse("true or false")
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise refuse("a whole number")
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise refuse("a number")
+        if math.isnan(value):
+            raise refuse("a number (not NaN)")
+        return float(value)
+    elif isinstance(default, str):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return repr(value)  # options like O3SRL's eta take a name or a number written as text
+        if not isinstance(value, str):
+            raise refuse("a string")
+    return value
 
 
 def config_dict(config) -> dict:
@@ -64,10 +104,7 @@ def make_config(cls, overrides: dict | None = None):
         k = unknown[0]
         raise ValueError(f"unknown option {k!r} for {cls.__name__}: {closest(k, list(names))}")
     for k, v in list(overrides.items()):
-        default = names[k].default
-        # Accept ints for float fields (TOML and the CLI give 5 for 5.0).
-        if isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
-            overrides[k] = float(v)
+        overrides[k] = _typed(cls.__name__, k, names[k].default, v)
     cfg = cls(**overrides)
     cfg.validate()
     return cfg

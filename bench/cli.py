@@ -50,6 +50,8 @@ def _parse_value(text: str):
 
 def _dataset_sources(text: str) -> str | dict[str, str]:
     """'quick' | 'dsrl' | PATH for every task, or TASK=SOURCE,TASK=SOURCE per task."""
+    import tasks
+
     if "=" not in text:
         return text
     out = {}
@@ -57,7 +59,7 @@ def _dataset_sources(text: str) -> str | dict[str, str]:
         task, sep, src = item.partition("=")
         if not sep or not src:
             raise UsageError(f"--dataset {item!r}: expected TASK=SOURCE")
-        out[task] = src
+        out[tasks.get(task).id] = src  # a task typo raises with the closest name
     return out
 
 
@@ -99,6 +101,10 @@ def build_cells(args) -> list:
             raise UsageError(f"cost limit {k:g} is invalid: cost limits are episode cost budgets, >= 0")
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
+    if any(s < 0 for s in seeds):
+        raise UsageError(f"seeds must be >= 0 (evaluation seeds are derived from them), got {min(seeds)}")
+    if len(set(seeds)) != len(seeds) or len(set(limits)) != len(limits):
+        raise UsageError("--seeds and --cost-limits must not repeat a value")
     if args.steps is not None and args.steps < 1:
         raise UsageError(f"--steps must be >= 1, got {args.steps}")
     source = _dataset_sources(args.dataset) if args.dataset else suite.dataset

@@ -63,6 +63,66 @@ def load(name_or_path: str) -> Suite:
     missing = [k for k in ("tasks", "algorithms", "cost_limits", "seeds") if k not in raw]
     if missing:
         raise ValueError(f"suite file {path}: missing key(s) {', '.join(missing)}")
+    check_types(raw, path)
     suite = Suite(**raw)
     suite.cost_limits = [float(c) for c in suite.cost_limits]
     return suite
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_types(raw: dict, path: Path) -> None:
+    """Refuse a suite whose values have the wrong shape before anything runs: a string where a list
+    belongs would otherwise be iterated by character (cost_limits = "10" ran limits 1 and 0); names
+    that match no task, algorithm or variant would be ignored silently."""
+    import algorithms
+    import tasks
+    from tasks.spec import closest
+
+    def fail(msg: str) -> None:
+        raise ValueError(f"suite file {path}: {msg}")
+
+    for key, ok, kind in (("tasks", lambda v: isinstance(v, str), "task names"),
+                          ("algorithms", lambda v: isinstance(v, str), "algorithm or variant names"),
+                          ("cost_limits", _number, "numbers"),
+                          ("seeds", lambda v: isinstance(v, int) and not isinstance(v, bool), "whole numbers")):
+        value = raw[key]
+        if not isinstance(value, list) or not value or not all(ok(v) for v in value):
+            fail(f"{key} must be a non-empty list of {kind}, e.g. {key} = [{'10, 20' if key in ('cost_limits', 'seeds') else chr(34) + 'x' + chr(34)}], "
+                 f"got {value!r}")
+    if len(set(raw["seeds"])) != len(raw["seeds"]) or len(set(raw["cost_limits"])) != len(raw["cost_limits"]):
+        fail("seeds and cost_limits must not repeat a value")
+    if any(s < 0 for s in raw["seeds"]):
+        fail(f"seeds must be >= 0 (evaluation seeds are derived from them), got {raw['seeds']}")
+    for key, minimum in (("episodes", 1), ("checkpoint_every", 1), ("dataset_seed", 0)):
+        if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < minimum):
+            fail(f"{key} must be a whole number >= {minimum}, got {raw[key]!r}")
+    for key in ("description",):
+        if key in raw and not isinstance(raw[key], str):
+            fail(f"{key} must be a string, got {raw[key]!r}")
+    for key in ("dataset_filters", "algorithm_config", "variants"):
+        if key in raw and not isinstance(raw[key], dict):
+            fail(f"{key} must be a table, got {raw[key]!r}")
+    dataset = raw.get("dataset", "quick")
+    if isinstance(dataset, dict):
+        for task, source in dataset.items():
+            try:
+                tasks.get(task)
+            except KeyError as e:
+                fail(f"[dataset] names {e}")
+            if not isinstance(source, str):
+                fail(f"[dataset] {task} must be a source name or path, got {source!r}")
+    elif not isinstance(dataset, str):
+        fail(f"dataset must be a source name, a path or a table of them per task, got {dataset!r}")
+    variants = raw.get("variants", {})
+    for name, options in variants.items():
+        if not isinstance(options, dict):
+            fail(f"[variants.{name}] must be a table of options")
+    known = set(algorithms.names()) | set(variants)
+    for name, options in raw.get("algorithm_config", {}).items():
+        if name not in known:
+            fail(f"[algorithm_config.{name}] names no algorithm or variant: {closest(name, sorted(known))}")
+        if not isinstance(options, dict):
+            fail(f"[algorithm_config.{name}] must be a table of options")
