@@ -212,6 +212,13 @@ def test_sampling_under_a_fixed_seed_is_reproducible(trained_toy):
     first = episode(11)
     assert np.array_equal(first, episode(11))
     assert not np.array_equal(first, episode(12))
+    # What is played: the EMA model's candidates under the episode's generator, the least Q_h of them.
+    n = algo.config.num_candidates
+    rep = torch.as_tensor(obs[:1]).repeat_interleave(n, 0)
+    cands = ddpm_sample(algo.actor_ema, rep, 1, algo.schedule, torch.Generator().manual_seed(11))
+    with torch.no_grad():
+        q_h = algo._split_heads(algo.critic_target(rep, cands))[1]
+    assert np.array_equal(first[0], cands[int(q_h.argmin())].numpy())
     model, sched = algo.actor_ema, algo.schedule
     x = torch.zeros(64, 1)
     assert torch.equal(ddpm_sample(model, x, 1, sched, torch.Generator().manual_seed(5)),
