@@ -35,6 +35,7 @@ nav:
       - O3SRL: algorithms/o3srl.md
       - BC-All and BC-Safe: algorithms/bc.md
       - BCQ-Lag: algorithms/bcq_lag.md
+      - FISOR: algorithms/fisor.md
   - Suites and the grid: suites.md
   - Command line: cli.md
   - Results and tables: leaderboard.md
