@@ -306,6 +306,14 @@ def test_vp_schedule_and_the_actor_learning_rate():
     sched = NoiseSchedule(5, "vp")
     assert float(sched.alpha_hats[-1]) == pytest.approx(math.exp(-5.05), rel=1e-5)
     assert torch.all(sched.betas[1:] > sched.betas[:-1])
+    # The forward process preserves variance: unit-variance actions stay unit-variance at every step.
+    g = torch.Generator().manual_seed(0)
+    a0, noise = torch.randn(20000, 2, generator=g), torch.randn(20000, 2, generator=g)
+    for t in range(5):
+        a_t = sched.noisy(a0, torch.full((20000,), t), noise)
+        assert float(a_t.var()) == pytest.approx(1.0, abs=0.03), t
+        ah = float(sched.alpha_hats[t])
+        assert torch.allclose(a_t[:3], math.sqrt(ah) * a0[:3] + math.sqrt(1 - ah) * noise[:3], atol=1e-6)
     algo, _ = _fisor({"actor_updates_per_step": 2, "batch_size": 128, "critic_batch_size": 64}, steps=10)
     assert algo.decay_steps == 20  # the run's own actor updates
     lrs = {}
