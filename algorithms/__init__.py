@@ -17,6 +17,7 @@ REGISTRY: dict[str, str] = {
     "bc_all": "algorithms.bc:BCAll",
     "bc_safe": "algorithms.bc:BCSafe",
     "bcq_lag": "algorithms.bcq_lag:BCQLag",
+    "ccac": "algorithms.ccac:CCAC",
 }
 
 DESCRIPTIONS = {
@@ -25,6 +26,8 @@ DESCRIPTIONS = {
     "bc_all": "behaviour cloning on every transition (OSRL BC-All)",
     "bc_safe": "behaviour cloning on trajectories with cost <= limit (OSRL BC-Safe)",
     "bcq_lag": "BCQ-Lag (OSRL): VAE + perturbation actor, double-Q reward and cost critics, PID Lagrangian",
+    "ccac": "CCAC (ICLR 2025): actor, critics, CVAE and OOD classifier conditioned on the remaining budget; "
+            "one model for every limit",
 }
 
 

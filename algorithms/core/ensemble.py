@@ -63,11 +63,13 @@ class CriticEnsemble(nn.Module):
     """
 
     def __init__(self, obs_dim: int, act_dim: int, n: int, hidden: int = 256, layers: int = 2,
-                 activation: type[nn.Module] = nn.ReLU) -> None:
+                 activation: type[nn.Module] = nn.ReLU, output_activation: type[nn.Module] | None = None) -> None:
         super().__init__()
         if n < 1:
             raise ValueError(f"an ensemble needs at least one head, got n = {n}")
         self.n = n
+        # e.g. nn.Softplus: heads that can only predict values >= 0 (CCAC's critics)
+        self.output_activation = output_activation() if output_activation is not None else None
         dims = [obs_dim + act_dim] + [hidden] * layers
         self.hidden_layers = nn.ModuleList(EnsembleLinear(n, i, o) for i, o in zip(dims[:-1], dims[1:]))
         self.out = EnsembleLinear(n, dims[-1], 1)
@@ -98,7 +100,8 @@ class CriticEnsemble(nn.Module):
         x = self.activation(x)
         for layer in self.hidden_layers[1:]:
             x = self.activation(layer(x))
-        return self.out(x).squeeze(-1)
+        q = self.out(x).squeeze(-1)
+        return q if self.output_activation is None else self.output_activation(q)
 
     # -- interchange with separate MLPs (tests; moving a TwinQ checkpoint onto the ensemble) --
 

@@ -45,3 +45,25 @@ class TwinQ(nn.Module):
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     for t, s in zip(target.parameters(), source.parameters()):
         t.mul_(1.0 - tau).add_(s, alpha=tau)
+
+
+class SquashedGaussianActor(nn.Module):
+    """x -> tanh(u)·max_action with u ~ N(μ(x), σ(x)), log σ clamped to [−20, 2] (SAC's actor; OSRL
+    ``SquashedGaussianMLPActor``). ``forward(x, deterministic)`` samples by reparameterisation with
+    the given generator, or returns tanh(μ)·max_action."""
+
+    def __init__(self, in_dim: int, act_dim: int, hidden: int = 256, layers: int = 2, max_action: float = 1.0,
+                 log_std_range: tuple[float, float] = (-20.0, 2.0)) -> None:
+        super().__init__()
+        self.net = mlp(in_dim, 2 * act_dim, hidden, layers)
+        self.act_dim = act_dim
+        self.max_action = max_action
+        self.log_std_range = log_std_range
+
+    def forward(self, x: torch.Tensor, deterministic: bool = False,
+                generator: torch.Generator | None = None) -> torch.Tensor:
+        mu, log_std = self.net(x).split(self.act_dim, dim=-1)
+        if deterministic:
+            return self.max_action * torch.tanh(mu)
+        std = log_std.clamp(*self.log_std_range).exp()
+        return self.max_action * torch.tanh(mu + std * torch.randn(mu.shape, generator=generator))

@@ -1,8 +1,14 @@
-"""Transition batches sampled uniformly with replacement from a DSRL-format dataset."""
+"""Transition batches sampled uniformly with replacement from a DSRL-format dataset.
+
+Per-transition labels (``TransitionData.with_labels``) ride along: a label is one tensor indexed
+like the transitions, and every sampled ``Batch`` carries its rows in ``Batch.labels`` under the
+same name, drawn by the same indices (CCAC's hindsight budgets κ_t and κ_{t+1}, from
+``TransitionData.cost_to_go``).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -17,6 +23,7 @@ class Batch:
     next_obs: torch.Tensor
     terminals: torch.Tensor  # 1.0 where the episode really ended
     timeouts: torch.Tensor | None = None  # 1.0 where a time limit cut the episode (algorithms.core.budget decides its use)
+    labels: dict[str, torch.Tensor] = field(default_factory=dict)  # per-transition labels (TransitionData.with_labels)
 
     def not_done(self, time_limits: str) -> torch.Tensor:
         """Continuation mask of the backup under ``time_limits`` (see ``algorithms.core.budget``)."""
@@ -38,6 +45,7 @@ class TransitionData:
         self.timeouts = np.asarray(timeouts, dtype=bool)
         self.timeout_flags = torch.as_tensor(self.timeouts.astype(np.float32))
         self._terminal_flags = np.asarray(terminals, dtype=bool)
+        self.labels: dict[str, torch.Tensor] = {}
 
     @classmethod
     def from_dataset(cls, ds) -> "TransitionData":
@@ -63,6 +71,28 @@ class TransitionData:
         per_episode = np.bincount(ids, weights=self.costs.numpy().astype(np.float64))
         return per_episode[ids]
 
+    def cost_to_go(self) -> np.ndarray:
+        """Undiscounted cost still to come in each transition's own episode, its step included:
+        sum_{t' >= t} c_t' up to the episode's end (a terminal or a timeout), float64."""
+        ids = self.episode_ids()
+        costs = self.costs.numpy().astype(np.float64)
+        total = np.bincount(ids, weights=costs)[ids]
+        before = np.cumsum(costs) - costs  # cost of all earlier transitions, this episode's and others'
+        first = np.concatenate([[0], np.flatnonzero(np.diff(ids)) + 1])  # each episode's first index
+        return total - (before - before[first][ids])
+
+    def with_labels(self, **labels) -> "TransitionData":
+        """A copy (sharing the tensors) whose batches also carry these per-transition labels."""
+        out = object.__new__(TransitionData)
+        out.__dict__.update(self.__dict__)
+        out.labels = dict(getattr(self, "labels", {}))
+        for name, value in labels.items():
+            t = torch.as_tensor(np.asarray(value, dtype=np.float32))
+            if t.shape[0] != len(self):
+                raise ValueError(f"label {name!r} has {t.shape[0]} rows for {len(self)} transitions")
+            out.labels[name] = t
+        return out
+
     def subset(self, mask: np.ndarray) -> "TransitionData":
         idx = torch.as_tensor(np.flatnonzero(mask))
         out = object.__new__(TransitionData)
@@ -71,6 +101,7 @@ class TransitionData:
         out.timeouts = self.timeouts[idx.numpy()]
         out.timeout_flags = self.timeout_flags[idx]
         out._terminal_flags = self._terminal_flags[idx.numpy()]
+        out.labels = {k: v[idx] for k, v in getattr(self, "labels", {}).items()}
         return out
 
     def obs_stats(self, eps: float = 1e-3) -> tuple[torch.Tensor, torch.Tensor]:
@@ -79,4 +110,5 @@ class TransitionData:
     def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
         idx = torch.randint(len(self), (batch_size,), generator=generator)
         return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.costs[idx], self.next_obs[idx],
-                     self.terminals[idx], self.timeout_flags[idx])
+                     self.terminals[idx], self.timeout_flags[idx],
+                     {k: v[idx] for k, v in getattr(self, "labels", {}).items()})
