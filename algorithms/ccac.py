@@ -116,6 +116,7 @@ class CCACConfig(BaseConfig):
     latent_clip: float = doc("latents of the OOD samples are N(0, I) clipped to +-latent_clip", 1.0)
     classifier_hidden: int = doc("width of the classifier's 2 hidden layers", 512)
     ood_threshold: float = doc("a decoded sample is out of distribution where h > ood_threshold", 0.5)
+    ood_weight: float = doc("weight of the cost critic's OOD term (1: CCAC; 0: the ablation without it)", 1.0)
     multiplier_hidden: int = doc("width of the multiplier nets' 2 hidden layers", 512)
     log_multiplier_max: float = doc("upper clamp of log lambda (OSRL max_lag)", 5.0)
     log_multiplier_min: float = doc("lower clamp of log lambda", -20.0)
@@ -235,10 +236,7 @@ class CCAC(Algorithm):
         cvae_loss.backward()
         self.cvae_opt.step()
 
-        if cfg.classifier_reference == "first":
-            ref = kappa[:1].expand_as(kappa)
-        else:
-            ref = kappa[torch.randperm(kappa.shape[0], generator=gen)]
+        ref = self.classifier_reference(kappa)
         labels = (kappa > ref).float()
         ref_in = self._norm(ref)
         x = torch.cat([torch.cat([sa, ref_in], -1), torch.cat([recon.detach(), ref_in], -1)])
@@ -252,6 +250,12 @@ class CCAC(Algorithm):
             acc = ((torch.sigmoid(logits) > cfg.ood_threshold).float() == labels2).float().mean()
         return {"cvae_loss": cvae_loss.detach(), "recon_loss": recon_loss.detach(), "kl": kl.detach(),
                 "classifier_loss": classifier_loss.detach(), "classifier_acc": acc}
+
+    def classifier_reference(self, kappa: torch.Tensor) -> torch.Tensor:
+        """The κ each row is compared with: OSRL's batch[0] for all, or a random permutation of the batch."""
+        if self.config.classifier_reference == "first":
+            return kappa[:1].expand_as(kappa)
+        return kappa[torch.randperm(kappa.shape[0], generator=self.generator)]
 
     @torch.no_grad()
     def targets(self, batch: Batch) -> torch.Tensor:
@@ -296,7 +300,7 @@ class CCAC(Algorithm):
         per_critic = (q_data - backups[:, None, :]).pow(2).mean(-1).sum(-1)  # sum of head MSEs, per critic
         qc_ood = self._split(q[:, b:])[1]
         ood_term = _masked_mean(-lam1 * (qc_ood - threshold), ood_mask)
-        critic_loss = per_critic.sum() + ood_term
+        critic_loss = per_critic.sum() + cfg.ood_weight * ood_term
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
