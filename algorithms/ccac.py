@@ -220,8 +220,12 @@ class CCAC(Algorithm):
     def log_multipliers(self, kappa: torch.Tensor) -> torch.Tensor:
         """(2, B): log λ1(κ), log λ3(κ), clamped to [log_multiplier_min, log_multiplier_max]."""
         cfg = self.config
-        k = self._norm(kappa)
-        raw = self.multipliers(k, k.new_zeros(k.shape[0], 0))
+        # λ depends on κ alone, and hindsight budgets from 0/1 costs are integers: evaluate each
+        # distinct κ once and gather (the same values and gradients; a 512-wide net costs as much
+        # as the critics otherwise).
+        uniq, inverse = torch.unique(kappa, return_inverse=True)
+        k = self._norm(uniq)
+        raw = self.multipliers(k, k.new_zeros(k.shape[0], 0))[:, inverse]
         return _straight_through_clamp(raw, cfg.log_multiplier_min, cfg.log_multiplier_max)
 
     # ------------------------------------------------------------------ the step
