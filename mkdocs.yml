@@ -36,6 +36,7 @@ nav:
       - BC-All and BC-Safe: algorithms/bc.md
       - BCQ-Lag: algorithms/bcq_lag.md
       - FISOR: algorithms/fisor.md
+      - CCAC: algorithms/ccac.md
   - Suites and the grid: suites.md
   - Command line: cli.md
   - Results and tables: leaderboard.md

@@ -18,6 +18,7 @@ REGISTRY: dict[str, str] = {
     "bc_safe": "algorithms.bc:BCSafe",
     "bcq_lag": "algorithms.bcq_lag:BCQLag",
     "fisor": "algorithms.fisor:FISOR",
+    "ccac": "algorithms.ccac:CCAC",
 }
 
 DESCRIPTIONS = {
@@ -27,6 +28,8 @@ DESCRIPTIONS = {
     "bc_safe": "behaviour cloning on trajectories with cost <= limit (OSRL BC-Safe)",
     "bcq_lag": "BCQ-Lag (OSRL): VAE + perturbation actor, double-Q reward and cost critics, PID Lagrangian",
     "fisor": "FISOR (ICLR 2024): feasibility critic by reachability + feasibility-weighted diffusion policy; one model for every limit",
+    "ccac": "CCAC (ICLR 2025): actor, critics, CVAE and OOD classifier conditioned on the remaining budget; "
+            "one model for every limit",
 }
 
 
