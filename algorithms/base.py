@@ -45,8 +45,8 @@ class BaseConfig:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if (f.name == "lr" or f.name.endswith("_lr")) and isinstance(value, float) and not (
-                    math.isfinite(value) and value > 0):
-                raise ValueError(f"{f.name} must be a finite learning rate > 0, got {value}")
+                    math.isfinite(value) and value >= 0):  # 0 freezes a network (tests do)
+                raise ValueError(f"{f.name} must be a finite learning rate >= 0, got {value}")
             if (f.name == "hidden" or f.name.endswith("_hidden")) and isinstance(value, int) and value < 1:
                 raise ValueError(f"{f.name} must be a layer width >= 1, got {value}")
 
