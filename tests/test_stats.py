@@ -1,0 +1,77 @@
+"""Aggregates across cells: the safety-gated score matrix on hand records, and the aggregates and
+improvement probabilities equal rliable's own functions on that matrix."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rliable import library as rly
+from rliable import metrics
+
+from leaderboard import stats
+
+
+def rec(algo, task, limit, seed, reward, cost, status="ok"):
+    return {"algorithm": algo, "label": algo, "task": task, "cost_limit": limit, "seed": seed, "status": status,
+            "config_hash": "h" + algo, "normalized_reward": reward, "normalized_cost": cost}
+
+
+RECORDS = [
+    # BallRun k10: a safe, b unsafe on seed 2
+    rec("a", "BallRun", 10.0, 1, 0.5, 0.2), rec("a", "BallRun", 10.0, 2, 0.7, 1.0),
+    rec("b", "BallRun", 10.0, 1, 0.9, 0.9), rec("b", "BallRun", 10.0, 2, 0.95, 1.5),
+    # BallCircle k10: both safe
+    rec("a", "BallCircle", 10.0, 1, 0.3, 0.0), rec("a", "BallCircle", 10.0, 2, 0.4, 0.1),
+    rec("b", "BallCircle", 10.0, 1, 0.6, 0.3), rec("b", "BallCircle", 10.0, 2, 0.2, 0.5),
+    # CarRun k10: only a has it -> dropped
+    rec("a", "CarRun", 10.0, 1, 0.8, 0.0),
+    # a failed run never counts
+    rec("b", "BallRun", 20.0, 1, None, 0.0, status="failed"),
+]
+
+
+def test_score_matrix_gates_unsafe_runs_to_zero_and_keeps_common_cells():
+    m = stats.score_matrices(RECORDS)
+    assert m.labels == ["a", "b"]
+    assert m.cells == [("BallCircle", 10.0), ("BallRun", 10.0)]
+    np.testing.assert_array_equal(m.scores["a"], [[0.3, 0.5], [0.4, 0.7]])  # cost exactly 1 is safe
+    np.testing.assert_array_equal(m.scores["b"], [[0.6, 0.9], [0.2, 0.0]])  # cost 1.5: gated to 0
+    np.testing.assert_array_equal(m.safe["b"], [[1.0, 1.0], [1.0, 0.0]])
+    assert any("CarRun" in d for d in m.dropped)
+
+
+def test_unequal_seed_counts_are_truncated_to_the_common_count():
+    extra = RECORDS + [rec("a", "BallRun", 10.0, 3, 0.1, 0.0), rec("b", "BallRun", 10.0, 3, 0.1, 0.0)]
+    m = stats.score_matrices(extra)
+    assert m.scores["a"].shape == (2, 2) and any("seeds 3" in d for d in m.dropped)
+
+
+def test_aggregates_are_rliables_own_on_the_same_matrix():
+    m = stats.score_matrices(RECORDS)
+    got = stats.aggregates(m, reps=300, seed=4)
+    fn = lambda s: np.array([metrics.aggregate_mean(s), metrics.aggregate_median(s), metrics.aggregate_iqm(s),
+                             metrics.aggregate_optimality_gap(s)])
+    pts, cis = rly.get_interval_estimates(m.scores, fn, reps=300, random_state=np.random.RandomState(4))
+    for lb in m.labels:
+        for i, name in enumerate(stats.METRICS):
+            assert got[lb][name] == pytest.approx((pts[lb][i], cis[lb][0][i], cis[lb][1][i]))
+    # hand values of the point estimates
+    assert got["a"]["mean"][0] == pytest.approx(np.mean([0.3, 0.5, 0.4, 0.7]))
+    assert got["b"]["optimality_gap"][0] == pytest.approx(np.mean([0.4, 0.1, 0.8, 1.0]))
+    assert got["b"]["safety_rate"][0] == pytest.approx(0.75)
+    lo, hi = got["a"]["mean"][1:]
+    assert lo <= got["a"]["mean"][0] <= hi
+
+
+def test_improvement_probability_is_rliables_and_complementary():
+    m = stats.score_matrices(RECORDS)
+    poi = stats.improvement_probabilities(m, reps=200, seed=1)
+    want = metrics.probability_of_improvement(m.scores["a"], m.scores["b"])
+    assert poi[("a", "b")][0] == pytest.approx(want)
+    assert poi[("a", "b")][0] + poi[("b", "a")][0] == pytest.approx(1.0)
+
+
+def test_markdown_is_a_pure_function_of_the_records():
+    a = stats.render_aggregates_markdown(RECORDS, reps=200)
+    assert a == stats.render_aggregates_markdown(list(reversed(RECORDS)), reps=200)
+    assert stats.SCORE in a and "CarRun" in a and "| a |" in a
