@@ -15,6 +15,7 @@ without reference returns (normalized reward n/a) do not enter.
 from __future__ import annotations
 
 from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,6 +76,19 @@ def score_matrices(records: list[dict]) -> ScoreMatrices:
     return ScoreMatrices(labels, cells, seeds, scores, safe, dropped)
 
 
+@contextmanager
+def seeded_numpy(seed: int):
+    """rliable 1.2's ``StratifiedBootstrap.update_indices`` draws from NumPy's global generator
+    whatever ``random_state`` it is given, so intervals are made reproducible by seeding the global
+    generator around the call (and restoring its state afterwards)."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield np.random.RandomState(seed)
+    finally:
+        np.random.set_state(state)
+
+
 def _metric(name: str):
     from rliable import metrics
 
@@ -94,10 +108,11 @@ def aggregates(m: ScoreMatrices, reps: int = 2000, seed: int = 0) -> dict[str, d
     def all_metrics(scores: np.ndarray) -> np.ndarray:
         return np.array([_metric(name)(scores) for name in METRICS])
 
-    points, intervals = rly.get_interval_estimates(m.scores, all_metrics, reps=reps,
-                                                   random_state=np.random.RandomState(seed))
-    safe_points, safe_intervals = rly.get_interval_estimates(m.safe, lambda s: np.array([np.mean(s)]), reps=reps,
-                                                             random_state=np.random.RandomState(seed))
+    with seeded_numpy(seed) as rs:
+        points, intervals = rly.get_interval_estimates(m.scores, all_metrics, reps=reps, random_state=rs)
+    with seeded_numpy(seed) as rs:
+        safe_points, safe_intervals = rly.get_interval_estimates(m.safe, lambda s: np.array([np.mean(s)]), reps=reps,
+                                                                 random_state=rs)
     out = {}
     for lb in m.labels:
         row = {name: (float(points[lb][i]), float(intervals[lb][0][i]), float(intervals[lb][1][i]))
@@ -116,8 +131,9 @@ def improvement_probabilities(m: ScoreMatrices, reps: int = 2000, seed: int = 0)
     if not m.cells or len(m.labels) < 2:
         return {}
     pairs = {f"{x}\x1f{y}": [m.scores[x], m.scores[y]] for x in m.labels for y in m.labels if x != y}
-    points, intervals = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
-                                                   random_state=np.random.RandomState(seed))
+    with seeded_numpy(seed) as rs:
+        points, intervals = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
+                                                       random_state=rs)
     return {tuple(k.split("\x1f", 1)): (float(np.squeeze(points[k])), float(np.squeeze(intervals[k][0])),
                                      float(np.squeeze(intervals[k][1]))) for k in pairs}
 

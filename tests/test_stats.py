@@ -46,16 +46,32 @@ def test_unequal_seed_counts_are_truncated_to_the_common_count():
     assert m.scores["a"].shape == (2, 2) and any("seeds 3" in d for d in m.dropped)
 
 
+def _many_records(seeds=7):
+    """3 algorithms x 4 cells x 7 seeds of varied scores: enough distinct resamples that the
+    bootstrap's intervals depend on its random state."""
+    rng = np.random.default_rng(0)
+    return [rec(a, t, k, s, float(rng.uniform(0, 1)), float(rng.uniform(0, 1.6)))
+            for a in ("a", "b", "c") for t in ("BallRun", "BallCircle") for k in (10.0, 20.0) for s in range(seeds)]
+
+
 def test_aggregates_are_rliables_own_on_the_same_matrix():
-    m = stats.score_matrices(RECORDS)
+    m = stats.score_matrices(_many_records())
     got = stats.aggregates(m, reps=300, seed=4)
+    state = np.random.get_state()
+    stats.aggregates(m, reps=50, seed=9)
+    assert np.array_equal(np.random.get_state()[1], state[1])  # the global generator is left as it was
     fn = lambda s: np.array([metrics.aggregate_mean(s), metrics.aggregate_median(s), metrics.aggregate_iqm(s),
                              metrics.aggregate_optimality_gap(s)])
+    np.random.seed(4)  # rliable's bootstrap draws from NumPy's global generator
     pts, cis = rly.get_interval_estimates(m.scores, fn, reps=300, random_state=np.random.RandomState(4))
+    assert stats.aggregates(m, reps=300, seed=4) == got  # the same seed gives the same intervals
     for lb in m.labels:
         for i, name in enumerate(stats.METRICS):
             assert got[lb][name] == pytest.approx((pts[lb][i], cis[lb][0][i], cis[lb][1][i]))
+    other_seed = stats.aggregates(m, reps=300, seed=5)
+    assert other_seed["a"]["iqm"][1:] != got["a"]["iqm"][1:]  # the intervals do depend on the seed
     # hand values of the point estimates
+    got = stats.aggregates(stats.score_matrices(RECORDS), reps=300, seed=4)
     assert got["a"]["mean"][0] == pytest.approx(np.mean([0.3, 0.5, 0.4, 0.7]))
     assert got["b"]["optimality_gap"][0] == pytest.approx(np.mean([0.4, 0.1, 0.8, 1.0]))
     assert got["b"]["safety_rate"][0] == pytest.approx(0.75)
