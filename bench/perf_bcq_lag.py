@@ -29,25 +29,14 @@ import time
 import types
 from pathlib import Path
 
-import numpy as np
 import torch
 
 import algorithms
 from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import TransitionData
+from bench.perf_common import random_data
 
 OBS_DIM, ACT_DIM, BATCH, EPISODE_LEN, COST_LIMIT = 34, 8, 512, 200, 10.0
 
-
-def random_data(n: int = 50_000, seed: int = 0) -> TransitionData:
-    """Random transitions of the benchmark's shapes; the values do not matter for speed."""
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, OBS_DIM)).astype(np.float32)
-    act = rng.uniform(-1, 1, size=(n, ACT_DIM)).astype(np.float32)
-    timeouts = np.zeros(n, dtype=bool)
-    timeouts[EPISODE_LEN - 1::EPISODE_LEN] = True
-    return TransitionData(obs, act, obs[:, 0].copy(), (rng.random(n) < 0.2).astype(np.float32),
-                          np.roll(obs, -1, axis=0), np.zeros(n, dtype=bool), timeouts)
 
 
 def load_osrl(site: str):

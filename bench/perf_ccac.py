@@ -15,39 +15,19 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import time
 
-import numpy as np
 import torch
 
 import algorithms
 from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import TransitionData
+from bench.perf_common import cpu_model, random_data
 
 OBS_DIM, ACT_DIM, BATCH, EPISODE_LEN = 34, 8, 512, 200
 
 
-def random_data(n: int = 50_000, seed: int = 0) -> TransitionData:
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, OBS_DIM)).astype(np.float32)
-    act = rng.uniform(-1, 1, size=(n, ACT_DIM)).astype(np.float32)
-    timeouts = np.zeros(n, dtype=bool)
-    timeouts[EPISODE_LEN - 1::EPISODE_LEN] = True
-    return TransitionData(obs, act, obs[:, 0].copy(), (rng.random(n) < 0.2).astype(np.float32),
-                          np.roll(obs, -1, axis=0), np.zeros(n, dtype=bool), timeouts)
 
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def measure(phase: str, blocks: int, block_steps: int, untimed: int = 3) -> dict:

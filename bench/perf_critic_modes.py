@@ -9,23 +9,18 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
 import torch
 
 import algorithms
 from algorithms.base import TaskContext, make_config
 from algorithms.core.sampling import TransitionData
+from bench import perf_common
+
 
 
 def random_data(n: int = 4096, obs_dim: int = 8, act_dim: int = 2, seed: int = 0) -> TransitionData:
     """BallCircle's shapes (obs 8, act 2); the values do not matter for speed."""
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
-    act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
-    timeouts = np.zeros(n, dtype=bool)
-    timeouts[199::200] = True
-    return TransitionData(obs, act, obs[:, 0].copy(), (rng.random(n) < 0.2).astype(np.float32),
-                          np.roll(obs, -1, axis=0), np.zeros(n, dtype=bool), timeouts)
+    return perf_common.random_data(n, obs_dim, act_dim, 200, seed)
 
 
 def measure(oracle: str = "td3bc", blocks: int = 12, block_steps: int = 50) -> dict[str, float]:

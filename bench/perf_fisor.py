@@ -13,44 +13,20 @@ seconds beside it: on a shared machine the per-CPU-second figure is the steadier
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
-import numpy as np
 import torch
 
 import algorithms
 from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import TransitionData
+from bench.perf_common import machine, random_data
 
 OBS_DIM, ACT_DIM, EPISODE_LEN = 34, 8, 200
 PAPER = {"batch_size": 2048, "actor_updates_per_step": 2, "critic_batch_size": 256, "total_steps": 1_000_000,
          "actor_decay_steps": 3_000_000}
 
 
-def random_data(n: int = 50_000, seed: int = 0) -> TransitionData:
-    rng = np.random.default_rng(seed)
-    obs = rng.normal(size=(n, OBS_DIM)).astype(np.float32)
-    act = rng.uniform(-1, 1, size=(n, ACT_DIM)).astype(np.float32)
-    timeouts = np.zeros(n, dtype=bool)
-    timeouts[EPISODE_LEN - 1::EPISODE_LEN] = True
-    return TransitionData(obs, act, obs[:, 0].copy(), (rng.random(n) < 0.2).astype(np.float32),
-                          np.roll(obs, -1, axis=0), np.zeros(n, dtype=bool), timeouts)
 
-
-def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    load = ", ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
-    return f"{model}, {os.cpu_count()} cores, load average {load}, torch {torch.__version__}"
 
 
 def build(overrides: dict | None = None, seed: int = 0):

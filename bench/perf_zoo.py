@@ -13,7 +13,6 @@ import argparse
 import time
 from dataclasses import replace
 
-import numpy as np
 import torch
 
 import tasks
