@@ -74,14 +74,39 @@ class Cell:
     def describe(self) -> str:
         return f"{self.name}/{self.task}/k{self.cost_limit:g}/s{self.seed}"
 
+    def limit_in_training(self) -> bool:
+        """Whether the cost limit changes the trained model: the algorithm trains on it, or a dataset
+        filter reads it (``epsilon``, ``outliers_percent``), so each limit gets data of its own."""
+        return (algorithms.get(self.algorithm).cost_limit_in_training
+                or dataset_filters.depends_on_limit(self.dataset_filters))
+
     def checkpoint_name(self) -> str:
-        """Methods that do not train on the limit share one checkpoint across limits."""
-        cls = algorithms.get(self.algorithm)
-        limit = f"k{self.cost_limit:g}" if cls.cost_limit_in_training else "kany"
+        """The training's identity: cells with one name share one training (one checkpoint).
+
+        Methods whose model does not depend on the limit share one checkpoint (``kany``) across
+        limits; the rest name their limit, exactly (``limit_text``)."""
+        limit = f"k{limit_text(self.cost_limit)}" if self.limit_in_training() else "kany"
         setup = {k: v for k, v in self.setup().items() if k != "episodes"}  # evaluation does not change training
         blob = json.dumps({"algorithm": config_dict(self.resolved_config()), "setup": setup}, sort_keys=True,
                           default=str)
         return f"{self.algorithm}-{self.task}-{limit}-s{self.seed}-{hashlib.sha256(blob.encode()).hexdigest()[:16]}.pt"
+
+
+def limit_text(limit: float) -> str:
+    """A cost limit as it enters a file name: ``:g`` where that reads back as the same float (10 ->
+    "10", as before), else the full ``repr`` (10.0000001 -> "10.0000001", which ``:g`` prints as
+    "10"). Two limits never share a text: each text reads back as its own limit."""
+    short = f"{float(limit):g}"
+    return short if float(short) == float(limit) else repr(float(limit))
+
+
+def checkpoint_is_final(path: Path) -> bool:
+    """Whether ``path`` holds a readable final checkpoint (no side effects, unlike ``_load_checkpoint``)."""
+    try:
+        state = torch.load(path, weights_only=True, mmap=True)
+    except Exception:
+        return False
+    return isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT and bool(state.get("final"))
 
 
 def _save_checkpoint(path: Path, algo, sampler: torch.Generator, step: int, final: bool) -> None:
@@ -109,12 +134,43 @@ def _load_checkpoint(path: Path, log) -> dict | None:
         return None
 
 
-def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
-             log=print) -> dict:
-    """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why."""
+def _base_record(cell: Cell) -> dict:
+    return {"algorithm": cell.algorithm, "label": cell.name, "task": cell.task, "cost_limit": float(cell.cost_limit),
+            "seed": int(cell.seed), "suite": cell.suite, "status": "failed", "failure": None}
+
+
+def _finish_record(record: dict, cell: Cell, t0: float) -> dict:
+    """What every record carries, whatever became of its cell: wall time, provenance, the cell."""
+    record.setdefault("config_hash", "invalid-config")
+    record.setdefault("run", {})
+    record["run"].update(wall_seconds=round(time.time() - t0, 3), date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                         host=platform.node())
+    record["provenance"] = environment()
+    record["cell"] = {k: v for k, v in asdict(cell).items()}
+    return record
+
+
+def failed_record(cell: Cell, reason: str) -> dict:
+    """The record of a cell that did not run because the training it shares failed."""
     t0 = time.time()
-    record = {"algorithm": cell.algorithm, "label": cell.name, "task": cell.task, "cost_limit": float(cell.cost_limit),
-              "seed": int(cell.seed), "suite": cell.suite, "status": "failed", "failure": None}
+    record = _base_record(cell)
+    record["failure"] = reason
+    try:
+        record.update(config_hash=cell.config_hash, config=config_dict(cell.resolved_config()), setup=cell.setup())
+    except Exception:  # an invalid config: the shared training failed on it too
+        pass
+    record["training"] = {"checkpoint": cell.checkpoint_name(), "trained": False, "shared": not cell.limit_in_training()}
+    return _finish_record(record, cell, t0)
+
+
+def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
+             log=print, evaluate_only: bool = False) -> dict:
+    """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why.
+
+    ``evaluate_only``: the cell shares a training another cell has finished (the grid's train-once
+    groups); it must find that final checkpoint and never trains or writes one itself."""
+    t0 = time.time()
+    record = _base_record(cell)
     step = 0
     try:
         torch.set_num_threads(1)
@@ -143,6 +199,8 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         ckpt = ckpt_dir / cell.checkpoint_name()
         state = _load_checkpoint(ckpt, log)
+        if evaluate_only and (state is None or not state.get("final")):
+            raise RuntimeError(f"the shared training's final checkpoint {ckpt.name} is missing; rerun the grid")
         if state is not None:
             algo.load_state_dict(state["algorithm"])
             sampler.set_state(state["sampler"])
@@ -171,6 +229,9 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
             normalized_cost=evaluation["normalized_cost"], mean_return=evaluation["mean_return"],
             mean_cost=evaluation["mean_cost"], safe=evaluation["safe"], algorithm_report=algo.report(),
             checkpoint={"file": ckpt.name, "step": step, "resumed_from": resumed_from},
+            # Which training this record evaluates: the checkpoint, whether this run trained it (else it
+            # only evaluated a final checkpoint), and whether the training is shared by every limit.
+            training={"checkpoint": ckpt.name, "trained": trained > 0, "shared": not cell.limit_in_training()},
         )
         record["run"] = {"gradient_steps": step, "steps_this_run": trained, "train_seconds": round(train_seconds, 3),
                          "steps_per_s": round(trained / train_seconds, 2) if trained and train_seconds > 0 else None}
@@ -181,10 +242,4 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
     except Exception as e:  # the cell fails with its reason; the grid goes on
         record["failure"] = f"{type(e).__name__}: {e}"
         record["traceback"] = traceback.format_exc(limit=8)
-    record.setdefault("config_hash", "invalid-config")
-    record.setdefault("run", {})
-    record["run"].update(wall_seconds=round(time.time() - t0, 3), date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                         host=platform.node())
-    record["provenance"] = environment()
-    record["cell"] = {k: v for k, v in asdict(cell).items()}
-    return record
+    return _finish_record(record, cell, t0)

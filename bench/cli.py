@@ -168,8 +168,10 @@ def cmd_run(args) -> int:
     out = store_path.parent / "leaderboard.md"
     out.write_text(table)
     print(table)
-    print(f"o3bench run: {summary['ok']} trained, {summary['skipped']} already in the store, {summary['failed']} "
-          f"failed, {time.time() - t0:.0f}s; table written to {out}", file=sys.stderr)
+    print(f"o3bench run: {summary['ok']} finished ({summary['trainings']} trained, "
+          f"{summary['ok'] - summary['trainings']} only evaluated a trained model), "
+          f"{summary['skipped']} already in the store, {summary['failed']} failed, {time.time() - t0:.0f}s; "
+          f"table written to {out}", file=sys.stderr)
     return 1 if summary["failed"] else 0
 
 

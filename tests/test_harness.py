@@ -254,10 +254,10 @@ def test_rerun_recomputes_nothing_and_leaderboard_regenerates_the_table(tmp_path
     args = ["run", "--suite", str(suite), "--store", str(store), "--workers", "2"]
     assert main(args) == 0
     first = capsys.readouterr()
-    assert "8 trained" in first.err
+    assert "8 finished (8 trained, 0 only evaluated a trained model)" in first.err
     assert main(args) == 0
     second = capsys.readouterr()
-    assert "0 trained, 8 already in the store" in second.err
+    assert "0 finished (0 trained, 0 only evaluated a trained model), 8 already in the store" in second.err
     assert first.out == second.out
     table = (tmp_path / "runs" / "leaderboard.md").read_text()
     assert main(["leaderboard", "--store", str(store), "--out", str(tmp_path / "lb")]) == 0
@@ -323,7 +323,7 @@ fixed_arm = 4
     assert main(["run", "--suite", str(renamed), "--store", str(store), "--workers", "1"]) == 0
     captured = capsys.readouterr()
     assert "| most_conservative_arm" in captured.out and "| lambda_arm_4" not in captured.out
-    assert "0 trained, 3 already in the store" in captured.err
+    assert "0 finished (0 trained, 0 only evaluated a trained model), 3 already in the store" in captured.err
 
 
 def test_a_file_in_exactly_dsrls_layout_loads_and_trains(tmp_path, tiny_datasets):

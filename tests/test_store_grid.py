@@ -123,6 +123,6 @@ def test_the_grid_reports_what_it_skipped_ran_and_failed(tmp_path, tiny_datasets
     bad = Cell("bc_all", "BallRun", 10.0, 1, {"total_steps": 2}, episodes=1, dataset=str(tmp_path / "missing.hdf5"))
     with Store(tmp_path / "s.sqlite") as store:
         first = run_grid([ok, bad], store, tmp_path / "ck", log=lambda m: None)
-        assert first == {"cells": 2, "skipped": 0, "ok": 1, "failed": 1}
+        assert first == {"cells": 2, "skipped": 0, "ok": 1, "failed": 1, "trainings": 1}
         again = run_grid([ok, bad], store, tmp_path / "ck", log=lambda m: None)
-        assert again == {"cells": 2, "skipped": 1, "ok": 0, "failed": 1}
+        assert again == {"cells": 2, "skipped": 1, "ok": 0, "failed": 1, "trainings": 0}

@@ -33,6 +33,14 @@ DENSITY = {
 }
 DENSITY_CBINS, DENSITY_MIN_NPB = 10, 2
 FILTERS = ("density", "inpaint_ranges", "epsilon", "outliers_percent", "noise_scale")
+# The filters that read the cost limit: with one of them on, each limit trains on data of its own.
+LIMIT_DEPENDENT = ("epsilon", "outliers_percent")
+
+
+def depends_on_limit(options: dict) -> bool:
+    """Whether ``apply(..., cost_limit)`` gives different data at different limits (a filter that reads
+    the limit is on; ``apply`` skips a filter whose value is 0 or missing, and so does this)."""
+    return any(options.get(name) for name in LIMIT_DEPENDENT)
 
 
 def _episodes(ds: Dataset) -> tuple[list[slice], np.ndarray, np.ndarray]:
