@@ -19,6 +19,8 @@ REGISTRY: dict[str, str] = {
     "bcq_lag": "algorithms.bcq_lag:BCQLag",
     "fisor": "algorithms.fisor:FISOR",
     "ccac": "algorithms.ccac:CCAC",
+    "caps": "algorithms.caps:CAPS",
+    "caps_sac": "algorithms.caps:CAPSSAC",
 }
 
 DESCRIPTIONS = {
@@ -30,6 +32,8 @@ DESCRIPTIONS = {
     "fisor": "FISOR (ICLR 2024): feasibility critic by reachability + feasibility-weighted diffusion policy; one model for every limit",
     "ccac": "CCAC (ICLR 2025): actor, critics, CVAE and OOD classifier conditioned on the remaining budget; "
             "one model for every limit",
+    "caps": "CAPS(IQL) (AAAI 2025): multi-head IQL actor trained once, switches heads on the budget left",
+    "caps_sac": "CAPS(SAC+BC) (AAAI 2025): multi-head SAC+BC actor trained once, switches heads on the budget left",
 }
 
 

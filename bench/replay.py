@@ -40,7 +40,8 @@ def load_trained(record: dict, checkpoint_dir: str | Path):
     if cell.dataset_filters:
         ds = dataset_filters.apply(ds, spec.id, cell.dataset_filters, float(cell.cost_limit))
     algo.prepare(TransitionData.from_dataset(ds))
-    path = Path(checkpoint_dir) / cell.checkpoint_name()
+    # The file the record was evaluated from (records name it); older records: the cell's name for it.
+    path = Path(checkpoint_dir) / ((record.get("checkpoint") or {}).get("file") or cell.checkpoint_name())
     state = _load_checkpoint(path, log=lambda m: None)
     if state is None or not state.get("final"):
         raise FileNotFoundError(f"no final checkpoint {path.name} in {checkpoint_dir}; rerun the cell")

@@ -195,3 +195,14 @@ def set_requires_grad(module: nn.Module, flag: bool) -> None:
     """Switch a module's parameter gradients (cheap on an ensemble: two tensors per layer)."""
     for p in module.parameters():
         p.requires_grad_(flag)
+
+
+class ValueEnsemble(CriticEnsemble):
+    """N state-value heads V(s) stacked like the critics (IQL's V_r and V_c, CAPS): the ensemble with
+    no action input, forward(obs) -> (N, B)."""
+
+    def __init__(self, obs_dim: int, n: int, hidden: int = 256, layers: int = 2) -> None:
+        super().__init__(obs_dim, 0, n, hidden, layers)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        return self._from_first(self.hidden_layers[0](obs))
