@@ -123,6 +123,20 @@ def head_mix(num_heads: int) -> torch.Tensor:
     return mix
 
 
+def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
+    """IQL's asymmetric square |τ − 1(u < 0)|·u², u = Q̄ − V, averaged over the last axis: with τ > 0.5
+    V is pushed above the mean of Q̄ over the data's actions, towards their upper expectile."""
+    weight = torch.where(diff > 0, expectile, 1.0 - expectile)
+    return (weight * diff.pow(2)).mean(-1)
+
+
+def advantage_weights(advantage: torch.Tensor, betas: torch.Tensor, max_weight: float,
+                      mix: torch.Tensor) -> torch.Tensor:
+    """Per-head AWR weights (H, B) from the (reward, cost) advantages (2, B): each exponential
+    exp(β_x·A_x) clipped at ``max_weight`` on its own, then mixed per head by ``head_mix``."""
+    return mix @ torch.exp(betas[:, None] * advantage).clamp(max=max_weight)
+
+
 # ------------------------------------------------------------------ actors
 
 class _Trunk(nn.Sequential):
@@ -358,8 +372,7 @@ class CAPS(_PolicySwitching):
             q_target = self._objectives(self.critic_target(obs, actions)).amin(1)  # (2, B)
         v = self.values(obs)
         diff = q_target - v
-        weight = torch.where(diff > 0, cfg.expectile, 1.0 - cfg.expectile)
-        value_loss = (weight * diff.pow(2)).mean(-1).sum()
+        value_loss = expectile_loss(diff, cfg.expectile).sum()
         self.value_opt.zero_grad(set_to_none=True)
         value_loss.backward()
         self.value_opt.step()
@@ -376,8 +389,7 @@ class CAPS(_PolicySwitching):
         # 3. Heads: advantage-weighted regression. A_x = Q̄_x − V_x from step 1 (before V moved), each
         # exponential clipped on its own, then mixed per head: w_k = mix_k · (w_r, w_c).
         advantage = diff.detach()
-        weights = torch.exp(self.betas[:, None] * advantage).clamp(max=cfg.max_weight)  # (2, B)
-        head_weights = self.mix @ weights  # (H, B)
+        head_weights = advantage_weights(advantage, self.betas, cfg.max_weight, self.mix)  # (H, B)
         actor_loss = -(head_weights * self.actor.log_prob(obs, actions)).mean()  # over heads and batch
         for group in self.actor_opt.param_groups:
             group["lr"] = self.actor_lr(self.steps_done)

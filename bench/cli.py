@@ -306,6 +306,15 @@ def cmd_leaderboard(args) -> int:
         plot_dir = Path(args.out or Path(args.store).parent) / "plots"
         written = all_plots(records, plot_dir)
         print(f"o3bench leaderboard: {len(written)} plot(s) in {plot_dir}", file=sys.stderr)
+    if args.sweep_plot:
+        from leaderboard.plots import budget_sweep
+
+        try:
+            png = budget_sweep(records, args.sweep_plot, tasks=_split(args.sweep_tasks),
+                               labels=_split(args.sweep_algorithms))
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        print(f"o3bench leaderboard: budget sweep plot {png}", file=sys.stderr)
     print(text, end="" if text.endswith("\n") else "\n")
     return 0
 
@@ -454,6 +463,11 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--out", help="directory to write leaderboard.<format> into")
     lb.add_argument("--plots", action="store_true",
                     help="also write PNGs: O3SRL arm probabilities per run, fixed-lambda frontiers (into OUT/plots)")
+    lb.add_argument("--sweep-plot", metavar="PNG",
+                    help="also write the budget sweep: normalized reward and cost against the cost limit for every "
+                    "entry evaluated at 2+ limits of a task (e.g. after `o3bench run --cost-limits 5,10,20,40,80`)")
+    lb.add_argument("--sweep-tasks", help="comma-separated tasks for --sweep-plot (default: all)")
+    lb.add_argument("--sweep-algorithms", help="comma-separated algorithm or suite variant names for --sweep-plot")
     lb.set_defaults(func=cmd_leaderboard)
 
     ev = sub.add_parser("eval", help="re-evaluate a stored cell's final policy; --video records a GIF")

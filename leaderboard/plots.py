@@ -4,6 +4,9 @@
   the multiplier it played each round.
 - ``fixed_lambda_frontier``: per (task, cost limit), the (normalized cost, normalized reward) of
   every fixed-lambda arm, joined in lambda order, against O3SRL's points: what the bandit buys.
+- ``budget_sweep``: per task, normalized reward and normalized cost against the cost limit κ for
+  every entry evaluated at two or more limits (the zero-shot budget sweep of CAPS and CCAC: one
+  model, many κ), mean ± sample std over seeds as the tables compute them.
 """
 
 from __future__ import annotations
@@ -101,6 +104,57 @@ def fixed_lambda_frontier(records: list[dict], out_dir: str | Path) -> list[Path
         plt.close(fig)
         written.append(path)
     return written
+
+
+def budget_sweep(records: list[dict], path: str | Path, tasks: list[str] | None = None,
+                 labels: list[str] | None = None) -> Path:
+    """One PNG: a column per task, normalized reward (top) and normalized cost (bottom, safe iff ≤ 1)
+    against κ, one line per entry (the table's label) that has two or more limits on that task."""
+    from leaderboard.table import aggregate
+
+    entries = [e for e in aggregate(records) if (tasks is None or e.task in tasks)
+               and (labels is None or e.label in labels or e.label.split("@")[0] in labels)]
+    series: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for e in entries:
+        series[e.task][e.label].append(e)
+    series = {t: {k: sorted(v, key=lambda e: e.cost_limit) for k, v in by.items() if len(v) >= 2}
+              for t, by in series.items()}
+    series = {t: by for t, by in sorted(series.items()) if by}
+    if not series:
+        raise ValueError("no entry was evaluated at two or more cost limits of one task: nothing to plot "
+                         "(run e.g. `o3bench run --algorithms caps --cost-limits 5,10,20,40,80` first)")
+    fig, axes = plt.subplots(2, len(series), figsize=(4.2 * len(series), 6), sharex="col", squeeze=False)
+    for col, (task, by) in enumerate(series.items()):
+        top, bottom = axes[0, col], axes[1, col]
+        for label, es in sorted(by.items()):
+            k = np.array([e.cost_limit for e in es])
+            seeds = "/".join(str(len(e.seeds)) for e in es[:1])
+            if all(e.reward_mean is not None for e in es):
+                r = np.array([e.reward_mean for e in es])
+                rs = np.array([e.reward_std for e in es])
+                top.errorbar(k, r, yerr=rs, marker="o", capsize=3, label=f"{label} ({seeds} seeds)")
+            c = np.array([e.cost_mean for e in es])
+            cs = np.array([e.cost_std for e in es])
+            bottom.errorbar(k, c, yerr=cs, marker="o", capsize=3, label=label)
+        bottom.axhline(1.0, color="red", linestyle="--", linewidth=1, label="safe iff cost ≤ 1")
+        top.set_title(task)
+        top.set_ylabel("normalized reward")
+        bottom.set_ylabel("normalized cost")
+        bottom.set_xlabel("cost limit κ")
+        limits = sorted({e.cost_limit for es in by.values() for e in es})
+        if min(limits) > 0 and max(limits) / min(limits) >= 4:
+            bottom.set_xscale("log")
+            bottom.set_xticks(limits, [f"{x:g}" for x in limits])
+            bottom.minorticks_off()
+        top.legend(fontsize=7)
+        bottom.legend(fontsize=7)
+    fig.suptitle("Budget sweep: one entry, evaluated at each cost limit (mean ± std over seeds)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return path
 
 
 def all_plots(records: list[dict], out_dir: str | Path) -> list[Path]:

@@ -12,7 +12,7 @@ import torch
 
 import algorithms
 from algorithms.base import BudgetState, TaskContext, make_config
-from algorithms.caps import head_mix, per_step_budget, select_head
+from algorithms.caps import advantage_weights, expectile_loss, head_mix, per_step_budget, select_head
 from algorithms.core.sampling import TransitionData
 from bench.cell import Cell
 from bench.runner import run_grid
@@ -78,6 +78,26 @@ def test_head_mix_on_hand_values():
     assert head_mix(5).tolist() == [[1.0, 0.0], [1.0, 0.5], [1.0, 1.0], [1.0, 1.5], [0.0, 1.0]]
     with pytest.raises(ValueError):
         head_mix(1)
+
+
+def test_expectile_loss_on_hand_values():
+    # τ = 0.7: a positive residual Q̄ − V weighs 0.7, a negative one 0.3 (V is pushed upwards).
+    assert expectile_loss(torch.tensor([1.0, -1.0]), 0.7).item() == pytest.approx((0.7 + 0.3) / 2)
+    assert expectile_loss(torch.tensor([2.0]), 0.7).item() == pytest.approx(0.7 * 4)
+    assert expectile_loss(torch.tensor([-2.0]), 0.7).item() == pytest.approx(0.3 * 4)
+    assert expectile_loss(torch.tensor([[1.0], [-1.0]]), 0.9).tolist() == pytest.approx([0.9, 0.1])
+
+
+def test_advantage_weights_on_hand_values():
+    advantage = torch.tensor([[0.0, 2.0], [1.0, -1.0]])  # A_r, A_c for two transitions
+    w = advantage_weights(advantage, torch.tensor([3.0, 3.0]), 100.0, head_mix(3))
+    e3, em3 = math.exp(3.0), math.exp(-3.0)
+    # exp(3·2) = 403 is clipped to 100 before the heads mix it; the cost head reads only A_c.
+    assert w[0].tolist() == pytest.approx([1.0, 100.0], rel=1e-6)
+    assert w[1].tolist() == pytest.approx([1.0 + e3, 100.0 + em3], rel=1e-6)
+    assert w[2].tolist() == pytest.approx([e3, em3], rel=1e-6)
+    w = advantage_weights(advantage, torch.tensor([1.0, 2.0]), 100.0, head_mix(2))  # β_c of its own
+    assert w.flatten().tolist() == pytest.approx([1.0, math.exp(2.0), math.exp(2.0), math.exp(-2.0)], rel=1e-6)
 
 
 class _FixedActor(torch.nn.Module):
@@ -146,16 +166,13 @@ def test_the_sac_heads_act_differently_after_training_on_conflicting_data():
 def test_every_heads_log_std_is_a_trained_parameter():
     """The public code's per-head log-stds sat in a Python list: never optimised, std stuck at 1."""
     algo = _make("caps", {"num_heads": 3})
-    algo.prepare(_conflict_data(500))
+    data = algo.prepare(_conflict_data(500))
     log_std = algo.actor.log_std
     assert log_std.shape == (3, 2)
     assert any(p is log_std for p in algo.actor.parameters())
     assert any(p is log_std for g in algo.actor_opt.param_groups for p in g["params"])
     assert "log_std" in algo.actor.state_dict()
     before = log_std.detach().clone()
-    batch = algo.prepare(_conflict_data(500)).sample(64, torch.Generator().manual_seed(0))
-    algo = _make("caps", {"num_heads": 3})
-    data = algo.prepare(_conflict_data(500))
     gen = torch.Generator().manual_seed(0)
     algo.update(data.sample(64, gen))
     grad = algo.actor.log_std.grad
@@ -163,7 +180,6 @@ def test_every_heads_log_std_is_a_trained_parameter():
     for _ in range(5):
         algo.update(data.sample(64, gen))
     assert bool(((algo.actor.log_std.detach() - before).abs().sum(-1) > 0).all())
-    del batch
 
 
 def test_the_sac_heads_log_std_outputs_receive_gradients():

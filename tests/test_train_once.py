@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.cell import Cell, limit_text, run_cell
+from bench.cell import Cell, _save_checkpoint, checkpoint_is_final, limit_text, run_cell
 from bench.runner import run_grid, training_groups
 from bench.store import Store
 
@@ -24,6 +24,7 @@ def _cells(datasets, limits, algorithm="bc_all", steps=STEPS, **kw) -> list[Cell
 
 def test_two_workers_and_three_limits_train_one_model_and_write_three_records(tmp_path, tiny_datasets):
     cells = _cells(tiny_datasets, (5.0, 10.0, 20.0))
+    assert [len(g) for g in training_groups(cells)] == [3]
     ckpt = tmp_path / "ck"
     with Store(tmp_path / "s.sqlite") as store:
         summary = run_grid(cells, store, ckpt, workers=2, log=lambda m: None)
@@ -106,3 +107,35 @@ def test_a_failed_shared_training_fails_every_limit_with_its_reason(tmp_path, wo
     shared = [r for r in records if r["failure"].startswith("the training this cell shares failed")]
     assert len(records) == 3 and len(shared) == 2
     assert all("missing.hdf5" in r["failure"] for r in records)
+
+
+def test_only_a_final_checkpoint_counts_as_a_finished_training(tmp_path, tiny_datasets):
+    """A partial checkpoint means the training is still to finish: the group's leader resumes it."""
+    import torch
+
+    algo = type("A", (), {"state_dict": lambda self: {"w": torch.zeros(1)}})()
+    gen = torch.Generator()
+    _save_checkpoint(tmp_path / "partial.pt", algo, gen, 5, final=False)
+    _save_checkpoint(tmp_path / "final.pt", algo, gen, 10, final=True)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    assert checkpoint_is_final(tmp_path / "final.pt")
+    assert not checkpoint_is_final(tmp_path / "partial.pt")
+    assert not checkpoint_is_final(tmp_path / "junk.pt") and not checkpoint_is_final(tmp_path / "absent.pt")
+    assert (tmp_path / "junk.pt").exists()  # looked at, not moved aside
+
+
+def test_the_budget_sweep_plot_draws_entries_with_two_or_more_limits(tmp_path):
+    from leaderboard.plots import budget_sweep
+
+    def rec(label, limit, seed, reward, cost):
+        return {"algorithm": label, "label": label, "task": "BallRun", "cost_limit": limit, "seed": seed,
+                "config_hash": "h", "status": "ok", "normalized_reward": reward, "normalized_cost": cost}
+
+    records = [rec("caps", k, s, 0.5 + 0.001 * k, 20.0 / k) for k in (5.0, 10.0, 20.0) for s in (1, 2)]
+    records.append(rec("bc_safe", 10.0, 1, 0.4, 0.9))  # one limit only: no curve
+    png = budget_sweep(records, tmp_path / "sweep.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="two or more cost limits"):
+        budget_sweep([r for r in records if r["label"] == "bc_safe"], tmp_path / "none.png")
+    with pytest.raises(ValueError, match="two or more cost limits"):
+        budget_sweep([r for r in records if r["cost_limit"] == 5.0], tmp_path / "none.png")
