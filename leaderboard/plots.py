@@ -123,16 +123,17 @@ def budget_sweep(records: list[dict], path: str | Path, tasks: list[str] | None 
     if not series:
         raise ValueError("no entry was evaluated at two or more cost limits of one task: nothing to plot "
                          "(run e.g. `o3bench run --algorithms caps --cost-limits 5,10,20,40,80` first)")
-    fig, axes = plt.subplots(2, len(series), figsize=(4.2 * len(series), 6), sharex="col", squeeze=False)
+    fig, axes = plt.subplots(2, len(series), figsize=(max(5.5, 4.2 * len(series)), 6), sharex="col", squeeze=False)
     for col, (task, by) in enumerate(series.items()):
         top, bottom = axes[0, col], axes[1, col]
         for label, es in sorted(by.items()):
             k = np.array([e.cost_limit for e in es])
-            seeds = "/".join(str(len(e.seeds)) for e in es[:1])
+            n = max(len(e.seeds) for e in es)
+            seeds = f"{n} seed" + ("s" if n > 1 else "")
             if all(e.reward_mean is not None for e in es):
                 r = np.array([e.reward_mean for e in es])
                 rs = np.array([e.reward_std for e in es])
-                top.errorbar(k, r, yerr=rs, marker="o", capsize=3, label=f"{label} ({seeds} seeds)")
+                top.errorbar(k, r, yerr=rs, marker="o", capsize=3, label=f"{label} ({seeds})")
             c = np.array([e.cost_mean for e in es])
             cs = np.array([e.cost_std for e in es])
             bottom.errorbar(k, c, yerr=cs, marker="o", capsize=3, label=label)
@@ -148,7 +149,7 @@ def budget_sweep(records: list[dict], path: str | Path, tasks: list[str] | None 
             bottom.minorticks_off()
         top.legend(fontsize=7)
         bottom.legend(fontsize=7)
-    fig.suptitle("Budget sweep: one entry, evaluated at each cost limit (mean ± std over seeds)", fontsize=10)
+    fig.suptitle("Budget sweep: each entry evaluated at every cost limit\n(mean ± sample std over seeds)", fontsize=9)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
