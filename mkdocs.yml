@@ -37,7 +37,9 @@ nav:
       - BCQ-Lag: algorithms/bcq_lag.md
       - FISOR: algorithms/fisor.md
       - CCAC: algorithms/ccac.md
+      - CAPS: algorithms/caps.md
   - Suites and the grid: suites.md
+  - Train once, evaluate at every limit: grid.md
   - Command line: cli.md
   - Results and tables: leaderboard.md
   - Adding an algorithm: adding-an-algorithm.md
