@@ -254,10 +254,10 @@ def test_rerun_recomputes_nothing_and_leaderboard_regenerates_the_table(tmp_path
     args = ["run", "--suite", str(suite), "--store", str(store), "--workers", "2"]
     assert main(args) == 0
     first = capsys.readouterr()
-    assert "8 trained" in first.err
+    assert "8 finished (8 trained, 0 only evaluated a trained model)" in first.err
     assert main(args) == 0
     second = capsys.readouterr()
-    assert "0 trained, 8 already in the store" in second.err
+    assert "0 finished (0 trained, 0 only evaluated a trained model), 8 already in the store" in second.err
     assert first.out == second.out
     table = (tmp_path / "runs" / "leaderboard.md").read_text()
     assert main(["leaderboard", "--store", str(store), "--out", str(tmp_path / "lb")]) == 0
@@ -274,7 +274,8 @@ def test_listing_commands(capsys):
     assert len(specs) == 18 and {s["id"] for s in specs if s["runnable"]} >= {"BallRun", "BallCircle"}
     assert main(["algorithms", "--json"]) == 0
     algos = {a["name"]: a for a in json.loads(capsys.readouterr().out)}
-    assert set(algos) == {"o3srl", "fixed_lambda", "bc_all", "bc_safe", "bcq_lag", "fisor", "ccac"}
+    assert set(algos) == {"o3srl", "fixed_lambda", "bc_all", "bc_safe", "bcq_lag", "fisor", "ccac", "caps",
+                          "caps_sac"}
     options = {o["name"] for o in algos["o3srl"]["options"]}
     assert {"lambda_learner", "arm_feedback", "feedback_normalization", "threshold_mapping", "num_arms",
             "lambda_max", "steps_per_round", "output_policy", "warm_start", "critic_mode"} <= options
@@ -323,7 +324,7 @@ fixed_arm = 4
     assert main(["run", "--suite", str(renamed), "--store", str(store), "--workers", "1"]) == 0
     captured = capsys.readouterr()
     assert "| most_conservative_arm" in captured.out and "| lambda_arm_4" not in captured.out
-    assert "0 trained, 3 already in the store" in captured.err
+    assert "0 finished (0 trained, 0 only evaluated a trained model), 3 already in the store" in captured.err
 
 
 def test_a_file_in_exactly_dsrls_layout_loads_and_trains(tmp_path, tiny_datasets):
