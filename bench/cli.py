@@ -296,6 +296,14 @@ def cmd_leaderboard(args) -> int:
     with Store(args.store) as store:
         records = store.records(status=None)
     text = RENDERERS[args.format](records)
+    if args.aggregates:
+        if args.format != "md":
+            raise UsageError("--aggregates adds a Markdown section: use it with --format md")
+        if args.bootstrap_reps < 100:
+            raise UsageError(f"--bootstrap-reps must be >= 100, got {args.bootstrap_reps}")
+        from leaderboard.stats import render_aggregates_markdown
+
+        text = text.rstrip("\n") + "\n\n" + render_aggregates_markdown(records, args.bootstrap_reps, args.bootstrap_seed)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -466,6 +474,11 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--sweep-plot", metavar="PNG",
                     help="also write the budget sweep: normalized reward and cost against the cost limit for every "
                     "entry evaluated at 2+ limits of a task (e.g. after `o3bench run --cost-limits 5,10,20,40,80`)")
+    lb.add_argument("--aggregates", action="store_true",
+                    help="append rliable aggregates over (task, limit) cells: mean, median, IQM and optimality gap of "
+                    "the safety-gated score and the safety rate, with stratified-bootstrap intervals, and P(X > Y)")
+    lb.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap resamples for --aggregates")
+    lb.add_argument("--bootstrap-seed", type=int, default=0, help="seed of the bootstrap for --aggregates")
     lb.add_argument("--sweep-tasks", help="comma-separated tasks for --sweep-plot (default: all)")
     lb.add_argument("--sweep-algorithms", help="comma-separated algorithm or suite variant names for --sweep-plot")
     lb.set_defaults(func=cmd_leaderboard)

@@ -91,3 +91,18 @@ def test_markdown_is_a_pure_function_of_the_records():
     a = stats.render_aggregates_markdown(RECORDS, reps=200)
     assert a == stats.render_aggregates_markdown(list(reversed(RECORDS)), reps=200)
     assert stats.SCORE in a and "CarRun" in a and "| a |" in a
+
+
+def test_leaderboard_cli_appends_the_aggregates(tmp_path, capsys):
+    from bench.cli import main
+    from bench.store import Store
+
+    store_path = tmp_path / "o3bench.sqlite"
+    with Store(store_path) as store:
+        for r in _many_records(seeds=3):
+            store.put({**r, "config": {}, "setup": {}, "run": {}, "evaluation": {}, "mean_return": 0.0,
+                       "mean_cost": 0.0, "safe": r["normalized_cost"] <= 1.0})
+    assert main(["leaderboard", "--store", str(store_path), "--aggregates", "--bootstrap-reps", "200"]) == 0
+    out = capsys.readouterr().out
+    assert "## Aggregates" in out and stats.SCORE in out and "P(row > column)" in out
+    assert main(["leaderboard", "--store", str(store_path), "--aggregates", "--format", "csv"]) == 2
