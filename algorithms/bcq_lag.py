@@ -43,7 +43,7 @@ Where o3bench differs from OSRL's code, and the switches that restore it:
 - *Candidates shared by both critics.* OSRL decodes and perturbs a separate candidate batch for
   the reward and for the cost target; here one draw is scored by all eight heads at once (same
   distribution, half the sampling work). This and the ensemble module are where the speed comes
-  from (``bench/perf_bcq_lag.py``, docs/performance.md).
+  from (``bench/perf/bcq_lag.py``, docs/performance.md).
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ def _adam(params, lr: float) -> torch.optim.Adam:
 
 
 # Next states per target chunk: keeps the (heads x candidates x hidden) activations at a few MB,
-# in cache and in reused memory instead of fresh pages each step (chosen with bench/perf_bcq_lag.py).
+# in cache and in reused memory instead of fresh pages each step (chosen with bench/perf/bcq_lag.py).
 TARGET_CHUNK = 128
 
 

@@ -48,7 +48,7 @@ Optimisation: Adam, lr 3e-4 everywhere; the actor's lr cosine-decays to 0 over
 
 Budget. The paper trains 1M steps of batch 2048 (two actor updates on halves, critics on the first
 256) with the decay over 3e6 actor updates. On o3bench's 2-core CPU machine one such step costs
-about five times o3bench's default one (``bench/perf_fisor.py``) and the run fifty times, so the
+about five times o3bench's default one (``bench/perf/fisor.py``) and the run fifty times, so the
 default is o3bench's budget: 100k steps, batch 256, one actor update per step, critics on the same
 256, and the cosine decay over the run's own actor updates. The paper's setting is
 ``total_steps = 1000000, batch_size = 2048, actor_updates_per_step = 2, critic_batch_size = 256,

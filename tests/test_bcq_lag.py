@@ -233,7 +233,7 @@ def test_cli_runs_bcq_lag_on_two_tasks(tmp_path, tiny_datasets, capsys):
 
 def test_matches_osrls_own_code_from_the_same_weights_and_noise():
     """With OSRL's switches on, one step after another gives OSRL's BCQL losses (osrl-lib 0.1.0 beside
-    the project, see bench/perf_bcq_lag.py; skipped without it)."""
+    the project, see bench/perf/bcq_lag.py; skipped without it)."""
     import os
 
     from bench import perf_bcq_lag

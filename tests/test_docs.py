@@ -71,3 +71,23 @@ def test_docs_site_builds_strictly(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "site" / "algorithms" / "o3srl" / "index.html").exists()
     assert "CostThreshold" in (tmp_path / "site" / "api" / "index.html").read_text()
+
+
+def quick_table_from_store(store: Path) -> str:
+    """The per-task tables of `o3bench leaderboard` on a store (its title and preamble left out)."""
+    from bench.store import Store
+    from leaderboard.table import render_markdown
+
+    with Store(store) as s:
+        text = render_markdown(s.records(status=None))
+    return text[text.index("\n## "):].strip()
+
+
+def test_readme_quick_table_is_the_stored_quick_run(tmp_path):
+    """The README's results table is what `o3bench leaderboard` prints from docs/results/quick.sqlite,
+    the store of the quick suite's run (regenerate both together)."""
+    import shutil
+
+    store = tmp_path / "quick.sqlite"
+    shutil.copy(ROOT / "docs" / "results" / "quick.sqlite", store)  # the store opens read-write
+    assert between((ROOT / "README.md").read_text(), "quick-results") == quick_table_from_store(store)

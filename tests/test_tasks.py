@@ -1109,9 +1109,9 @@ def test_every_committed_zoo_member_is_complete_and_loads():
 
 
 def test_zoo_speed_benchmark_measures_recipe_variants_side_by_side(capsys):
-    """`python -m bench.perf_zoo TASK --variant ...` reports the env's rate and PPO's for the
+    """`python -m bench.perf.zoo TASK --variant ...` reports the env's rate and PPO's for the
     task recipe and each variant, each variant built as a zoo member would be."""
-    from bench.perf_zoo import main, measure
+    from bench.perf.zoo import main, measure
 
     rates = measure("BallRun", {"task recipe": {}, "small": zoo.parse_recipe(["hidden=16,16"])}, blocks=1)
     assert set(rates) == {"task recipe", "small"} and all(r > 0 for r in rates.values())

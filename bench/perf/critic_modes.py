@@ -1,7 +1,7 @@
 """Gradient steps per second of O3SRL's oracle with one shaped critic against separate reward and
 cost critics, side by side in one process (alternating blocks, so machine load hits both alike).
 
-    python -m bench.perf_critic_modes [--oracle td3bc] [--blocks 12] [--block-steps 50]
+    python -m bench.perf.critic_modes [--oracle td3bc] [--blocks 12] [--block-steps 50]
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import torch
 import algorithms
 from algorithms.base import TaskContext, make_config
 from algorithms.core.sampling import TransitionData
-from bench import perf_common
+from bench.perf import common as perf_common
 
 
 

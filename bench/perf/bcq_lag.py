@@ -2,8 +2,8 @@
 side by side in one process at the same shapes (obs 34, act 8, batch 512, OSRL's defaults from
 ``examples/configs/bcql_configs.py``), one torch thread, float32.
 
-    python -m bench.perf_bcq_lag [--blocks 6] [--block-steps 10] [--osrl-site DIR]
-    python -m bench.perf_bcq_lag --parity [--cost-limit 0]   # same weights and noise: same losses?
+    python -m bench.perf.bcq_lag [--blocks 6] [--block-steps 10] [--osrl-site DIR]
+    python -m bench.perf.bcq_lag --parity [--cost-limit 0]   # same weights and noise: same losses?
 
 The two run in alternating blocks of ``--block-steps`` steps, so load from other processes hits
 both alike; the rate of each is its steps over its summed block time (wall clock), with the median
@@ -33,7 +33,7 @@ import torch
 
 import algorithms
 from algorithms.base import TaskContext, make_config
-from bench.perf_common import random_data
+from bench.perf.common import random_data
 
 OBS_DIM, ACT_DIM, BATCH, EPISODE_LEN, COST_LIMIT = 34, 8, 512, 200, 10.0
 
