@@ -75,18 +75,20 @@ class Store:
     def put(self, record: dict) -> bool:
         """Insert a finished or failed cell; returns False (and writes nothing) if it was already finished."""
         key = record_key(record)
+        # One statement, so no other writer can finish the cell between a check and the write: a
+        # row that is already ok is left as it is (the upsert's WHERE), anything else is replaced.
         with self.db:
-            row = self.db.execute(
-                "SELECT status FROM results WHERE algorithm=? AND task=? AND cost_limit=? AND seed=? AND config_hash=?",
-                key).fetchone()
-            if row and row[0] == "ok":
-                return False
-            self.db.execute(
-                "INSERT OR REPLACE INTO results VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+            cur = self.db.execute(
+                "INSERT INTO results VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+                "ON CONFLICT (algorithm, task, cost_limit, seed, config_hash) DO UPDATE SET "
+                "status=excluded.status, failure=excluded.failure, suite=excluded.suite, "
+                "normalized_reward=excluded.normalized_reward, normalized_cost=excluded.normalized_cost, "
+                "mean_return=excluded.mean_return, mean_cost=excluded.mean_cost, record=excluded.record, "
+                "created_at=excluded.created_at WHERE results.status != 'ok'",
                 (*key, record["status"], record.get("failure"), record.get("suite"),
                  record.get("normalized_reward"), record.get("normalized_cost"), record.get("mean_return"),
                  record.get("mean_cost"), json.dumps(record, sort_keys=True, default=float), time.time()))
-        return True
+        return cur.rowcount > 0
 
     def records(self, status: str | None = "ok") -> list[dict]:
         q = "SELECT record FROM results"

@@ -126,3 +126,27 @@ def test_the_grid_reports_what_it_skipped_ran_and_failed(tmp_path, tiny_datasets
         assert first == {"cells": 2, "skipped": 0, "ok": 1, "failed": 1, "trainings": 1}
         again = run_grid([ok, bad], store, tmp_path / "ck", log=lambda m: None)
         assert again == {"cells": 2, "skipped": 1, "ok": 0, "failed": 1, "trainings": 0}
+
+
+def test_a_failed_record_never_overwrites_an_ok_row_another_writer_just_stored(tmp_path):
+    """Two writers on one store: writer B stores the cell as ok while writer A is about to store it
+    as failed (injected at A's write statement). The ok row must survive."""
+    from bench.store import Store
+
+    path = tmp_path / "o3bench.sqlite"
+    a, b = Store(path), Store(path)
+    base = {"algorithm": "bc_all", "task": "BallRun", "cost_limit": 10.0, "seed": 1, "config_hash": "h"}
+    fired = []
+
+    def other_writer_finishes_first(statement: str) -> None:
+        if statement.lstrip().upper().startswith("INSERT") and not fired:
+            fired.append(statement)
+            assert b.put({**base, "status": "ok", "normalized_reward": 0.5})
+
+    a.db.set_trace_callback(other_writer_finishes_first)
+    assert a.put({**base, "status": "failed", "failure": "boom"}) is False
+    a.db.set_trace_callback(None)
+    assert fired
+    assert [r["status"] for r in Store(path).records(status=None)] == ["ok"]
+    assert a.put({**base, "status": "ok", "normalized_reward": 0.9}) is False  # an ok row is never replaced
+    assert Store(path).records()[0]["normalized_reward"] == 0.5
