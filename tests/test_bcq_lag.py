@@ -236,7 +236,7 @@ def test_matches_osrls_own_code_from_the_same_weights_and_noise():
     the project, see bench/perf/bcq_lag.py; skipped without it)."""
     import os
 
-    from bench import perf_bcq_lag
+    from bench.perf import bcq_lag as perf_bcq_lag
 
     site = os.environ.get("OSRL_SITE", "/work/osrl-site")
     if perf_bcq_lag.load_osrl(site) is None:
