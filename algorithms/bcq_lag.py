@@ -55,7 +55,7 @@ import torch
 from torch import nn
 
 from algorithms.base import Algorithm, BaseConfig, doc
-from algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, cost_threshold
+from algorithms.core.budget import THRESHOLD_MAPPINGS, check_time_limits, cost_threshold
 from algorithms.core.candidates import sample_candidates
 from algorithms.core.ensemble import CriticEnsemble, frozen_copy, reduce_heads, set_requires_grad, soft_update_
 from algorithms.core.networks import mlp
@@ -93,8 +93,7 @@ class BCQLagConfig(BaseConfig):
 
     def validate(self) -> None:
         super().validate()
-        if self.time_limits not in TIME_LIMITS:
-            raise ValueError(f"time_limits = {self.time_limits!r} is not one of {', '.join(TIME_LIMITS)}")
+        check_time_limits(self.time_limits)
         if self.threshold_mapping not in THRESHOLD_MAPPINGS:
             raise ValueError(f"threshold_mapping = {self.threshold_mapping!r} is not one of "
                              f"{', '.join(THRESHOLD_MAPPINGS)}")

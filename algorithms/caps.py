@@ -78,7 +78,7 @@ import torch
 from torch import nn
 
 from algorithms.base import Algorithm, BaseConfig, BudgetState, doc
-from algorithms.core.budget import TIME_LIMITS, cost_threshold
+from algorithms.core.budget import check_time_limits, cost_threshold
 from algorithms.core.ensemble import CriticEnsemble, ValueEnsemble, frozen_copy, set_requires_grad, soft_update_
 from algorithms.core.sampling import Batch, TransitionData
 
@@ -234,8 +234,7 @@ class CAPSConfig(BaseConfig):
 
     def validate(self) -> None:
         super().validate()
-        if self.time_limits not in TIME_LIMITS:
-            raise ValueError(f"time_limits = {self.time_limits!r} is not one of {', '.join(TIME_LIMITS)}")
+        check_time_limits(self.time_limits)
         if self.actor_schedule not in ACTOR_SCHEDULES:
             raise ValueError(f"actor_schedule = {self.actor_schedule!r} is not one of {', '.join(ACTOR_SCHEDULES)}")
         if self.num_heads < 2:
@@ -268,8 +267,7 @@ class CAPSSACConfig(BaseConfig):
 
     def validate(self) -> None:
         super().validate()
-        if self.time_limits not in TIME_LIMITS:
-            raise ValueError(f"time_limits = {self.time_limits!r} is not one of {', '.join(TIME_LIMITS)}")
+        check_time_limits(self.time_limits)
         for name in ("num_heads", "num_q", "hidden"):
             if getattr(self, name) < (2 if name == "num_heads" else 1):
                 raise ValueError(f"{name} must be >= {2 if name == 'num_heads' else 1}, got {getattr(self, name)}")

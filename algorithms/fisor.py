@@ -76,7 +76,7 @@ import torch
 from torch import nn
 
 from algorithms.base import Algorithm, BaseConfig, doc
-from algorithms.core.budget import TIME_LIMITS
+from algorithms.core.budget import check_time_limits
 from algorithms.core.candidates import Candidates
 from algorithms.core.diffusion import SCHEDULES, NoiseMLPResNet, NoiseSchedule, ddpm_sample
 from algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
@@ -123,8 +123,7 @@ class FISORConfig(BaseConfig):
 
     def validate(self) -> None:
         super().validate()
-        if self.time_limits not in TIME_LIMITS:
-            raise ValueError(f"time_limits = {self.time_limits!r} is not one of {', '.join(TIME_LIMITS)}")
+        check_time_limits(self.time_limits)
         if self.beta_schedule not in SCHEDULES:
             raise ValueError(f"beta_schedule = {self.beta_schedule!r} is not one of {', '.join(SCHEDULES)}")
         for name in ("actor_updates_per_step", "critic_batch_size", "num_qs", "critic_hidden", "critic_layers",
