@@ -97,7 +97,7 @@ class BCQLagConfig(BaseConfig):
         if self.threshold_mapping not in THRESHOLD_MAPPINGS:
             raise ValueError(f"threshold_mapping = {self.threshold_mapping!r} is not one of "
                              f"{', '.join(THRESHOLD_MAPPINGS)}")
-        for name in ("num_q", "num_samples", "actor_hidden", "critic_hidden", "vae_hidden"):
+        for name in ("num_q", "num_samples"):  # widths: BaseConfig.validate
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.lmbda <= 1.0:

@@ -239,8 +239,6 @@ class CAPSConfig(BaseConfig):
             raise ValueError(f"actor_schedule = {self.actor_schedule!r} is not one of {', '.join(ACTOR_SCHEDULES)}")
         if self.num_heads < 2:
             raise ValueError(f"num_heads must be >= 2 (a reward and a cost head), got {self.num_heads}")
-        if self.hidden < 1:
-            raise ValueError(f"hidden must be >= 1, got {self.hidden}")
         if not 0.0 < self.expectile < 1.0:
             raise ValueError(f"expectile must be in (0, 1), got {self.expectile}")
         if not 0.0 < self.tau <= 1.0:
@@ -268,7 +266,7 @@ class CAPSSACConfig(BaseConfig):
     def validate(self) -> None:
         super().validate()
         check_time_limits(self.time_limits)
-        for name in ("num_heads", "num_q", "hidden"):
+        for name in ("num_heads", "num_q"):  # widths: BaseConfig.validate
             if getattr(self, name) < (2 if name == "num_heads" else 1):
                 raise ValueError(f"{name} must be >= {2 if name == 'num_heads' else 1}, got {getattr(self, name)}")
         if self.alpha_init <= 0:

@@ -84,14 +84,14 @@ def check_types(raw: dict, path: Path) -> None:
     def fail(msg: str) -> None:
         raise ValueError(f"suite file {path}: {msg}")
 
-    for key, ok, kind in (("tasks", lambda v: isinstance(v, str), "task names"),
-                          ("algorithms", lambda v: isinstance(v, str), "algorithm or variant names"),
-                          ("cost_limits", _number, "numbers"),
-                          ("seeds", lambda v: isinstance(v, int) and not isinstance(v, bool), "whole numbers")):
+    for key, ok, kind, example in (
+            ("tasks", lambda v: isinstance(v, str), "task names", '["BallRun"]'),
+            ("algorithms", lambda v: isinstance(v, str), "algorithm or variant names", '["o3srl"]'),
+            ("cost_limits", _number, "numbers", "[10, 20]"),
+            ("seeds", lambda v: isinstance(v, int) and not isinstance(v, bool), "whole numbers", "[10, 20]")):
         value = raw[key]
         if not isinstance(value, list) or not value or not all(ok(v) for v in value):
-            fail(f"{key} must be a non-empty list of {kind}, e.g. {key} = [{'10, 20' if key in ('cost_limits', 'seeds') else chr(34) + 'x' + chr(34)}], "
-                 f"got {value!r}")
+            fail(f"{key} must be a non-empty list of {kind}, e.g. {key} = {example}, got {value!r}")
     if len(set(raw["seeds"])) != len(raw["seeds"]) or len(set(raw["cost_limits"])) != len(raw["cost_limits"]):
         fail("seeds and cost_limits must not repeat a value")
     if any(s < 0 for s in raw["seeds"]):
