@@ -154,6 +154,8 @@ def cmd_run(args) -> int:
     cells = build_cells(args)
     store_path = Path(args.store)
     workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
+    if args.dry_run:
+        return _dry_run(cells, store_path, workers, probe=not args.no_probe)
     t0 = time.time()
     with Store(store_path) as store:
         print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
@@ -173,6 +175,26 @@ def cmd_run(args) -> int:
           f"{summary['skipped']} already in the store, {summary['failed']} failed, {time.time() - t0:.0f}s; "
           f"table written to {out}", file=sys.stderr)
     return 1 if summary["failed"] else 0
+
+
+def _dry_run(cells: list, store_path: Path, workers: int, probe: bool) -> int:
+    """List what a run would still do and its estimated CPU time; creates, builds and stores nothing."""
+    import tempfile
+
+    from bench import estimate
+    from bench.store import Store
+
+    if store_path.exists():
+        with Store(store_path, readonly=True) as store:
+            estimates = estimate.estimate(cells, store, store_path.parent / "checkpoints", probe,
+                                          log=lambda m: print(m, file=sys.stderr))
+    else:  # nothing stored yet: every cell is to run (an empty store in a scratch folder, not at --store)
+        with tempfile.TemporaryDirectory() as tmp, Store(Path(tmp) / "empty.sqlite") as store:
+            estimates = estimate.estimate(cells, store, store_path.parent / "checkpoints", probe,
+                                          log=lambda m: print(m, file=sys.stderr))
+    print(f"o3bench run --dry-run: {len(cells)} cells, {len(cells) - len(estimates)} already in {store_path}")
+    print(estimate.render(estimates, workers), end="")
+    return 0
 
 
 def cmd_tasks(args) -> int:
@@ -402,6 +424,30 @@ def cmd_zoo(args) -> int:
     return 0
 
 
+def cmd_perf(args) -> int:
+    import algorithms
+    from bench.perf import suite as perf
+
+    names = _split(args.algorithms) or algorithms.names()
+    for n in names:
+        algorithms.get(n)  # unknown names raise with a suggestion
+    try:
+        obs_dim, act_dim = (int(x) for x in args.shape.lower().split("x"))
+    except ValueError:
+        raise UsageError(f"--shape {args.shape!r}: expected OBSxACT, e.g. 8x2 (BallCircle) or 34x8") from None
+    sections = tuple(_split(args.sections))
+    unknown = sorted(set(sections) - {"updates", "env", "data", "gemm"})
+    if unknown:
+        raise UsageError(f"--sections: unknown section {unknown[0]!r}; choose from updates, env, data, gemm")
+    if args.blocks < 1 or not args.block_seconds > 0 or min(obs_dim, act_dim) < 1:
+        raise UsageError("--blocks, --block-seconds and the --shape sizes must be positive")
+    result = perf.run(names, (obs_dim, act_dim), args.blocks, args.block_seconds, sections, args.task)
+    print(perf.render(result), end="")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="o3bench", description="Offline safe RL benchmark harness (O3SRL and baselines)")
     sub = p.add_subparsers(dest="command", required=True)
@@ -420,6 +466,10 @@ def parser() -> argparse.ArgumentParser:
                    help="override an algorithm option, e.g. --set o3srl.num_arms=10 (repeatable)")
     r.add_argument("--store", default=str(DEFAULT_STORE), help="SQLite results store (default runs/o3bench.sqlite)")
     r.add_argument("--workers", type=int, help="parallel cells (default: min(2, CPUs))")
+    r.add_argument("--dry-run", action="store_true",
+                   help="list the cells still to run and their estimated CPU time (rates from the store's records, "
+                   "else a short probe); nothing is built, trained or stored")
+    r.add_argument("--no-probe", action="store_true", help="with --dry-run: use stored rates only, never probe")
     r.set_defaults(func=cmd_run)
 
     t = sub.add_parser("tasks", help="list the task registry")
@@ -482,6 +532,19 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--sweep-tasks", help="comma-separated tasks for --sweep-plot (default: all)")
     lb.add_argument("--sweep-algorithms", help="comma-separated algorithm or suite variant names for --sweep-plot")
     lb.set_defaults(func=cmd_leaderboard)
+
+    pf = sub.add_parser("perf", help="gradient steps/s of every algorithm against plain PyTorch loops, evaluation "
+                        "against raw env stepping, dataset rollouts: side by side in one run")
+    pf.add_argument("--algorithms", help="comma-separated algorithm names (default: every registered one)")
+    pf.add_argument("--shape", default="8x2", help="observation x action sizes of the random batches (default 8x2, "
+                    "BallCircle's)")
+    pf.add_argument("--blocks", type=int, default=5, help="alternating rounds over the entries (default 5)")
+    pf.add_argument("--block-seconds", type=float, default=0.5, help="about how long each entry runs per round")
+    pf.add_argument("--sections", default="updates,env,data,gemm",
+                    help="which of updates, env, data, gemm (one critic-ensemble layer in float32 and bf16) to measure")
+    pf.add_argument("--task", default="BallCircle", help="the task of the env and data sections")
+    pf.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    pf.set_defaults(func=cmd_perf)
 
     ev = sub.add_parser("eval", help="re-evaluate a stored cell's final policy; --video records a GIF")
     ev.add_argument("--store", default=str(DEFAULT_STORE))

@@ -46,8 +46,13 @@ class StoreError(RuntimeError):
 
 
 class Store:
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, readonly: bool = False) -> None:
+        """``readonly``: read an existing store without changing a byte of it (no journal-mode
+        switch, no schema creation), as ``o3bench run --dry-run`` does."""
         self.path = Path(path)
+        if readonly:
+            self._open_readonly()
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
             self.db = sqlite3.connect(self.path, timeout=30.0)
@@ -56,6 +61,15 @@ class Store:
             with self.db:
                 self.db.executescript(SCHEMA)
                 self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
+        except sqlite3.DatabaseError as e:
+            raise StoreError(f"{self.path}: not a usable o3bench store ({e}); pass another --store path") from e
+
+    def _open_readonly(self) -> None:
+        if not self.path.is_file():
+            raise StoreError(f"{self.path}: no such store")
+        try:
+            self.db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True, timeout=30.0)
+            self.db.execute("SELECT algorithm, task, cost_limit, seed, config_hash, status, record FROM results LIMIT 1")
         except sqlite3.DatabaseError as e:
             raise StoreError(f"{self.path}: not a usable o3bench store ({e}); pass another --store path") from e
 

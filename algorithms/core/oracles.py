@@ -264,15 +264,15 @@ class IQLOracle(Oracle):
         not_done = batch.not_done(self.time_limits)
         value_loss = torch.zeros(())
         advantage = torch.zeros(len(obs))
-        with torch.no_grad():
+        with torch.no_grad():  # what the value and critic losses regress onto
             q_data = self.twins(obs, batch.actions, target=True)
+            q_targets = {n: self.twin_target(n, *q_data[n]) for n in self.critic_names}
+            next_vs = {n: self.values[n](next_obs).squeeze(-1) for n in self.critic_names}
         targets = {}
         for n in self.critic_names:
-            with torch.no_grad():
-                q_target = self.twin_target(n, *q_data[n])
-                next_v = self.values[n](next_obs).squeeze(-1)
+            next_v = next_vs[n]
             v = self.values[n](obs).squeeze(-1)
-            diff = q_target - v
+            diff = q_targets[n] - v
             weight = torch.where(diff > 0, self.expectile, 1.0 - self.expectile)
             value_loss = value_loss + (weight * diff.pow(2)).mean()
             targets[n] = signals[n] + self.gamma * not_done * next_v

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from algorithms.core.budget import not_done as continuation_mask
+
 
 @dataclass
 class Batch:
@@ -27,9 +29,7 @@ class Batch:
 
     def not_done(self, time_limits: str) -> torch.Tensor:
         """Continuation mask of the backup under ``time_limits`` (see ``algorithms.core.budget``)."""
-        from algorithms.core.budget import not_done
-
-        return not_done(self.terminals, self.timeouts, time_limits)
+        return continuation_mask(self.terminals, self.timeouts, time_limits)
 
 
 class TransitionData:

@@ -14,15 +14,16 @@ from algorithms.core.sampling import TransitionData
 
 
 def random_data(n: int = 50_000, obs_dim: int = 34, act_dim: int = 8, episode_len: int = 200,
-                seed: int = 0) -> TransitionData:
+                seed: int = 0, cost_rate: float = 0.2) -> TransitionData:
     """n random transitions: Gaussian states, uniform actions in [-1, 1], reward = the first state
-    value, a cost on a fifth of the steps, an episode every ``episode_len`` steps (time limits)."""
+    value, a cost on a ``cost_rate`` share of the steps, an episode every ``episode_len`` steps (time
+    limits). A low rate leaves some episodes under a cost limit, which BC-Safe's filter needs."""
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
     act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
     timeouts = np.zeros(n, dtype=bool)
     timeouts[episode_len - 1::episode_len] = True
-    return TransitionData(obs, act, obs[:, 0].copy(), (rng.random(n) < 0.2).astype(np.float32),
+    return TransitionData(obs, act, obs[:, 0].copy(), (rng.random(n) < cost_rate).astype(np.float32),
                           np.roll(obs, -1, axis=0), np.zeros(n, dtype=bool), timeouts)
 
 

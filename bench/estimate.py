@@ -1,0 +1,169 @@
+"""``o3bench run --dry-run``: the cells a run would still train or evaluate, and their CPU time
+estimated from measured rates, before any of it is spent. Nothing is built, trained or stored.
+
+A cell's estimate is its remaining gradient steps over a steps/s rate plus its evaluation episodes
+times seconds per episode. The rates come, in this order, from
+
+1. ``store``: finished records of the same algorithm, options and task (their ``run.steps_per_s``
+   and ``wall_seconds - train_seconds`` per episode), the median over those records;
+2. ``store, other task``: the same algorithm and options on another task (same caveat as the name);
+3. ``probe``: a few timed updates on random batches of the task's shapes and a few timed actions
+   on the task's environment, in this process, one thread (the probe's own seconds are printed).
+
+Training groups (cells sharing one model, ``bench.runner``) count their training once; the other
+cells of a group only evaluate. A partial checkpoint's step is read, so a resumed cell counts only
+the steps it still has to take.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bench.cell import Cell
+from bench.runner import pending, training_groups
+from bench.store import Store
+
+
+@dataclass
+class Rates:
+    steps_per_s: float
+    episode_seconds: float
+    source: str
+
+
+@dataclass
+class CellEstimate:
+    cell: Cell
+    train_steps: int  # still to take (0: evaluation only)
+    seconds: float
+    source: str
+
+
+def checkpoint_step(path: Path) -> int:
+    """Steps already taken by a checkpoint (0 if none or unreadable); reads without changing anything."""
+    if not path.exists():
+        return 0
+    try:
+        state = torch.load(path, weights_only=True)
+        return int(state["step"]) if isinstance(state, dict) and "step" in state else 0
+    except Exception:
+        return 0
+
+
+def _stored_rates(records: list[dict], cell: Cell) -> Rates | None:
+    def pick(same_task: bool) -> list[dict]:
+        return [r for r in records if r.get("algorithm") == cell.algorithm
+                and r.get("algorithm_config_hash") == _algorithm_hash(cell)
+                and (r.get("task") == cell.task) == same_task and isinstance(r.get("run"), dict)
+                and r["run"].get("steps_per_s") and r["run"].get("wall_seconds") is not None]
+    for same_task, source in ((True, "store"), (False, "store, other task")):
+        rows = pick(same_task)
+        if rows:
+            rate = statistics.median(float(r["run"]["steps_per_s"]) for r in rows)
+            per_episode = statistics.median(
+                max(0.0, float(r["run"]["wall_seconds"]) - float(r["run"].get("train_seconds") or 0.0))
+                / max(1, int((r.get("setup") or {}).get("episodes") or 1)) for r in rows)
+            return Rates(rate, per_episode, f"{source} ({len(rows)} records)")
+    return None
+
+
+def _algorithm_hash(cell: Cell) -> str:
+    from algorithms import config_hash
+
+    return config_hash(cell.resolved_config())
+
+
+def probe(cell: Cell, updates: int = 3, act_steps: int = 50) -> Rates:
+    """Time ``updates`` gradient steps on random batches and ``act_steps`` actions on the task's env."""
+    import algorithms
+    import tasks
+    from algorithms.base import BudgetState, TaskContext
+    from bench.perf.common import random_data
+
+    spec = tasks.get(cell.task)
+    env = tasks.make(spec.id)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    cls = algorithms.get(cell.algorithm)
+    algo = cls(cell.resolved_config(), TaskContext(spec.id, obs_dim, act_dim, spec.episode_len, float(cell.cost_limit)),
+               cell.seed)
+    data = algo.prepare(random_data(4096, obs_dim, act_dim, spec.episode_len, cell.seed, cost_rate=0.02))
+    batch_size = int(getattr(algo.config, "batch_size", 256))
+    gen = torch.Generator().manual_seed(0)
+    algo.update(data.sample(batch_size, gen))  # lazy allocations, not timed
+    t0 = time.process_time()
+    for _ in range(updates):
+        algo.update(data.sample(batch_size, gen))
+    steps_per_s = updates / max(time.process_time() - t0, 1e-9)
+    low, high = env.action_space.low, env.action_space.high
+    obs, _ = env.reset(seed=cell.seed)
+    algo.begin_episode(0)
+    budget = BudgetState(0, 0.0, float(cell.cost_limit), spec.episode_len)
+    t0 = time.process_time()
+    for _ in range(act_steps):
+        obs, _, terminated, truncated, info = env.step(np.clip(algo.act(obs, budget), low, high).astype(np.float32))
+        budget.step += 1
+        budget.cost_so_far += float(info["cost"])
+        if terminated or truncated:
+            obs, _ = env.reset()
+    per_step = (time.process_time() - t0) / act_steps
+    env.close()
+    return Rates(steps_per_s, per_step * spec.episode_len, "probe")
+
+
+def estimate(cells: list[Cell], store: Store, checkpoint_dir: str | Path, probe_missing: bool = True,
+             log=print) -> list[CellEstimate]:
+    """One estimate per cell still to run, in the order the runner would take them."""
+    ckpt_dir = Path(checkpoint_dir)
+    records = store.records()
+    cache: dict[tuple, Rates | None] = {}
+    out = []
+    for group in training_groups(pending(cells, store)):
+        for i, cell in enumerate(group):
+            try:
+                rates_key = (cell.algorithm, _algorithm_hash(cell), cell.task)
+            except (ValueError, TypeError):  # an invalid config: the run itself refuses it
+                out.append(CellEstimate(cell, 0, float("nan"), "invalid options"))
+                continue
+            if rates_key not in cache:
+                rates = _stored_rates(records, cell)
+                if rates is None and probe_missing:
+                    t0 = time.time()
+                    rates = probe(cell)
+                    log(f"o3bench run --dry-run: probed {cell.algorithm} on {cell.task} in {time.time() - t0:.1f}s")
+                cache[rates_key] = rates
+            rates = cache[rates_key]
+            total = int(cell.resolved_config().total_steps)
+            steps = 0
+            if i == 0:
+                done = checkpoint_step(ckpt_dir / cell.checkpoint_name())
+                steps = max(0, total - done) if done < total else 0
+            if rates is None:
+                out.append(CellEstimate(cell, steps, float("nan"), "no rate (--no-probe)"))
+            else:
+                seconds = steps / rates.steps_per_s + cell.episodes * rates.episode_seconds
+                out.append(CellEstimate(cell, steps, seconds, rates.source))
+    return out
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
+
+
+def render(estimates: list[CellEstimate], workers: int) -> str:
+    """The dry-run listing: one line per cell, then the totals."""
+    lines = [f"{'cell':44s} {'train steps':>11s} {'episodes':>8s} {'CPU-s':>9s}  rate from"]
+    for e in estimates:
+        what = f"{e.train_steps:11d}" if e.train_steps else f"{'eval only':>11s}"
+        secs = "?" if e.seconds != e.seconds else f"{e.seconds:9.0f}"
+        lines.append(f"{e.cell.describe():44s} {what} {e.cell.episodes:8d} {secs:>9s}  {e.source}")
+    known = [e.seconds for e in estimates if e.seconds == e.seconds]
+    total = sum(known)
+    lines.append(f"{len(estimates)} cells to run: about {total:,.0f} CPU-s ({_duration(total)}) for the "
+                 f"{len(known)} with a rate; about {_duration(total / max(1, workers))} on {workers} worker(s)")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,325 @@
+"""``o3bench perf``: every registered algorithm's gradient step against plain PyTorch reference loops
+of the same update, the evaluation path against raw environment stepping, and the dataset builder's
+rollout rate, side by side in one run; and the float32 and bfloat16 cost of one critic-ensemble
+layer, the ceiling of updates bound by their matrix products.
+
+    o3bench perf [--algorithms o3srl,bc_all] [--shape 8x2] [--blocks 5] [--block-seconds 0.5]
+                 [--sections updates,env,data,gemm] [--json FILE]
+
+Updates run in alternating blocks (each entry in turn, about ``--block-seconds`` each, ``--blocks``
+rounds), so load from other processes hits every entry alike; a rate is the entry's steps over its
+summed block time, with the steps per CPU-second of this process beside it (the steadier figure on
+a shared machine). Ratios divide two rates of the same run, never figures from different runs.
+
+The reference loops are the updates as one writes them in plain PyTorch: one ``nn.Sequential`` per
+critic head, one Adam per network with torch's default implementation, target networks averaged
+parameter by parameter, the losses read with ``.item()`` every step. ``reference_td3bc`` is
+TD3+BC (Fujimoto & Gu 2021) with one twin critic; ``reference_o3srl_td3bc`` is O3SRL's default
+oracle step (algorithms/core/oracles.py, critic_mode = separate): reward and cost twins, the cost
+twins' mean in their own target and their max where the actor reads them, lambda_bc from the
+reward critic alone. Both do the arithmetic of the o3bench update they are set against, so the
+ratio is the price (or gain) of o3bench's implementation, not of a different algorithm.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+import algorithms
+from algorithms.base import TaskContext, make_config
+from algorithms.core.sampling import Batch, TransitionData
+from bench.perf import common
+
+# o3bench update -> the reference loop of the same arithmetic
+REFERENCE_OF = {"o3srl": "reference_o3srl_td3bc", "fixed_lambda": "reference_o3srl_td3bc"}
+BATCH = 256
+COST_LIMIT = 10.0
+
+
+# ---------------------------------------------------------------- plain PyTorch reference loops
+def _mlp(inp: int, out: int, hidden: int = 256) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+
+class ReferenceTD3BC:
+    """TD3+BC written plainly, with ``critics`` twin critics (["reward"] or ["reward", "cost"]).
+
+    Hyperparameters are TD3+BC's (lr 3e-4, tau 0.005, noise 0.2 clipped at 0.5, policy delay 2,
+    alpha 2.5, gamma 0.99). With a cost critic the actor maximises Q_r - lam * max(Q_c1, Q_c2) and
+    the cost target reads the twins' mean, as O3SRL's default oracle does.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, critics: tuple[str, ...] = ("reward",), lam: float = 1.0,
+                 seed: int = 0, policy_noise: float = 0.2) -> None:
+        torch.manual_seed(seed)
+        self.critic_names, self.lam, self.policy_noise = critics, lam, policy_noise
+        self.actor = nn.Sequential(_mlp(obs_dim, act_dim), nn.Tanh())
+        self.actor_target = copy.deepcopy(self.actor)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=3e-4)
+        self.q = {n: (_mlp(obs_dim + act_dim, 1), _mlp(obs_dim + act_dim, 1)) for n in critics}
+        self.q_target = {n: copy.deepcopy(pair) for n, pair in self.q.items()}
+        self.q_opt = {n: torch.optim.Adam([*q1.parameters(), *q2.parameters()], lr=3e-4) for n, (q1, q2) in self.q.items()}
+        self.updates = 0
+
+    def update(self, batch: Batch, signals: dict[str, torch.Tensor]) -> dict[str, float]:
+        out = {}
+        with torch.no_grad():
+            noise = (torch.randn_like(batch.actions) * self.policy_noise).clamp(-0.5, 0.5)
+            next_act = (self.actor_target(batch.next_obs) + noise).clamp(-1.0, 1.0)
+            next_sa = torch.cat([batch.next_obs, next_act], -1)
+            not_done = 1.0 - batch.terminals
+        sa = torch.cat([batch.obs, batch.actions], -1)
+        for n in self.critic_names:
+            q1, q2 = self.q[n]
+            t1, t2 = self.q_target[n]
+            with torch.no_grad():
+                a, b = t1(next_sa).squeeze(-1), t2(next_sa).squeeze(-1)
+                nxt = 0.5 * (a + b) if n == "cost" else torch.min(a, b)
+                y = signals[n] + 0.99 * not_done * nxt
+            loss = F.mse_loss(q1(sa).squeeze(-1), y) + F.mse_loss(q2(sa).squeeze(-1), y)
+            self.q_opt[n].zero_grad()
+            loss.backward()
+            self.q_opt[n].step()
+            out[f"{n}_loss"] = loss.item()
+        self.updates += 1
+        if self.updates % 2 == 0:
+            pi = self.actor(batch.obs)
+            pi_sa = torch.cat([batch.obs, pi], -1)
+            q_r = self.q["reward"][0](pi_sa).squeeze(-1)
+            q = q_r
+            if "cost" in self.q:
+                c1, c2 = self.q["cost"]
+                q = q - self.lam * torch.max(c1(pi_sa), c2(pi_sa)).squeeze(-1)
+            lmbda = 2.5 / q_r.abs().mean().detach()
+            actor_loss = -lmbda * q.mean() + F.mse_loss(pi, batch.actions)
+            self.actor_opt.zero_grad()
+            actor_loss.backward()
+            self.actor_opt.step()
+            out["actor_loss"] = actor_loss.item()
+            with torch.no_grad():
+                pairs = [(self.actor, self.actor_target)] + [(m, t) for n in self.critic_names
+                                                            for m, t in zip(self.q[n], self.q_target[n])]
+                for net, target in pairs:
+                    for p, tp in zip(net.parameters(), target.parameters()):
+                        tp.data.mul_(0.995).add_(0.005 * p.data)
+        return out
+
+
+def _reference_entry(critics: tuple[str, ...], obs_dim: int, act_dim: int) -> Callable[[Batch], object]:
+    ref = ReferenceTD3BC(obs_dim, act_dim, critics)
+    threshold = COST_LIMIT / 200
+
+    def step(batch: Batch) -> object:
+        signals = {"reward": batch.rewards * 0.1, "cost": batch.costs - threshold}
+        return ref.update(batch, signals)
+    return step
+
+
+# ---------------------------------------------------------------- the harness
+@dataclass
+class Entry:
+    name: str
+    step: Callable[[Batch], object]
+    batch_size: int
+    data: TransitionData | None = None  # what the entry samples from (an algorithm's prepared data)
+    steps: int = 0
+    seconds: float = 0.0
+    cpu_seconds: float = 0.0
+    block_rates: list[float] = field(default_factory=list)
+
+    def rate(self) -> dict[str, float]:
+        return {"steps": self.steps, "steps_per_s": self.steps / self.seconds if self.seconds else float("nan"),
+                "steps_per_cpu_s": self.steps / self.cpu_seconds if self.cpu_seconds else float("nan"),
+                "median_block_steps_per_s": float(np.median(self.block_rates)) if self.block_rates else float("nan"),
+                "batch_size": self.batch_size}
+
+
+def algorithm_entry(name: str, data: TransitionData, obs_dim: int, act_dim: int, episode_len: int) -> Entry:
+    cls = algorithms.get(name)
+    algo = cls(make_config(cls.Config, {"total_steps": 10**6}), TaskContext("perf", obs_dim, act_dim, episode_len,
+                                                                          COST_LIMIT), 0)
+    prepared = algo.prepare(data)  # e.g. CCAC's labelled copy, BC-Safe's filtered one
+    return Entry(name, algo.update, int(getattr(algo.config, "batch_size", BATCH)), prepared)
+
+
+def time_blocks(entries: list[Entry], data: TransitionData, blocks: int, block_seconds: float) -> None:
+    """Alternating blocks: a warm-up step sizes each entry's block to about ``block_seconds``."""
+    gen = torch.Generator().manual_seed(0)
+    block_steps = {}
+    for e in entries:
+        e.data = e.data or data
+        e.step(e.data.sample(e.batch_size, gen))  # first call: lazy allocations, not timed
+        t0 = time.perf_counter()
+        e.step(e.data.sample(e.batch_size, gen))
+        block_steps[e.name] = max(1, int(block_seconds / max(time.perf_counter() - t0, 1e-6)))
+    for _ in range(blocks):
+        for e in entries:
+            batches = [e.data.sample(e.batch_size, gen) for _ in range(block_steps[e.name])]
+            c0, t0 = time.process_time(), time.perf_counter()
+            for b in batches:
+                e.step(b)
+            dt = time.perf_counter() - t0
+            e.seconds += dt
+            e.cpu_seconds += time.process_time() - c0
+            e.steps += len(batches)
+            e.block_rates.append(len(batches) / dt)
+
+
+def measure_updates(names: list[str], obs_dim: int = 8, act_dim: int = 2, episode_len: int = 200, blocks: int = 5,
+                    block_seconds: float = 0.5) -> dict:
+    """Gradient steps/s of each named algorithm and of the reference loops, in one alternating run."""
+    torch.set_num_threads(1)
+    data = common.random_data(20_000, obs_dim, act_dim, episode_len, cost_rate=0.02)
+    entries = [algorithm_entry(n, data, obs_dim, act_dim, episode_len) for n in names]
+    refs = {"reference_td3bc": ("reward",), "reference_o3srl_td3bc": ("reward", "cost")}
+    entries += [Entry(r, _reference_entry(c, obs_dim, act_dim), BATCH) for r, c in refs.items()]
+    time_blocks(entries, data, blocks, block_seconds)
+    rates = {e.name: e.rate() for e in entries}
+    ratios = {}
+    for n in names:
+        ref = REFERENCE_OF.get(n, "reference_td3bc")
+        key = "steps_per_cpu_s"
+        ratios[n] = {"against": ref, "ratio": rates[n][key] / rates[ref][key],
+                     "same_update": n in REFERENCE_OF}
+    return {"shape": {"obs_dim": obs_dim, "act_dim": act_dim, "episode_len": episode_len}, "rates": rates,
+            "ratios": ratios, "blocks": blocks, "block_seconds": block_seconds}
+
+
+# ---------------------------------------------------------------- the matrix products
+def measure_gemm(heads: int = 4, batch: int = 256, width: int = 256, repeats: int = 200) -> dict:
+    """One hidden layer of a critic ensemble (heads x batch x width x width) as one float32
+    ``baddbmm``, as ``heads`` float32 ``addmm`` calls, and as one bfloat16 ``baddbmm``: CPU ms per
+    product and float32 GFLOP/s. Where the steps are bound by these products, this is the ceiling."""
+    torch.set_num_threads(1)
+    x, w, b = torch.randn(heads, batch, width), torch.randn(heads, width, width), torch.randn(heads, 1, width)
+    xs, ws, bs = [x[i].contiguous() for i in range(heads)], [w[i].contiguous() for i in range(heads)], \
+        [b[i, 0].contiguous() for i in range(heads)]
+    x16, w16, b16 = x.bfloat16(), w.bfloat16(), b.bfloat16()
+
+    def cpu_ms(f: Callable[[], object], n: int) -> float:
+        f()
+        c0 = time.process_time()
+        for _ in range(n):
+            f()
+        return (time.process_time() - c0) / n * 1e3
+    out = {"shape": [heads, batch, width, width],
+           "baddbmm_ms": cpu_ms(lambda: torch.baddbmm(b, x, w), repeats),
+           "addmm_ms": cpu_ms(lambda: [torch.addmm(bs[i], xs[i], ws[i]) for i in range(heads)], repeats),
+           "bf16_baddbmm_ms": cpu_ms(lambda: torch.baddbmm(b16, x16, w16), max(3, repeats // 20))}
+    out["float32_gflops"] = 2 * heads * batch * width * width / out["baddbmm_ms"] / 1e6
+    return out
+
+
+# ---------------------------------------------------------------- environments and datasets
+def measure_env(task: str = "BallCircle", steps: int = 4000, episodes: int = 10, seed: int = 0) -> dict:
+    """Raw ``env.step`` with random actions (resets included) against the evaluator with a policy
+    that returns random actions too: the difference is what the evaluation path adds."""
+    import tasks
+    from algorithms.base import Algorithm
+    from bench.evaluate import evaluate
+
+    spec = tasks.get(task)
+    env = tasks.make(spec.id)
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low, env.action_space.high
+    env.reset(seed=seed)
+    c0, t0 = time.process_time(), time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(rng.uniform(low, high).astype(np.float32))
+        if terminated or truncated:
+            env.reset()
+    raw_s, raw_cpu = time.perf_counter() - t0, time.process_time() - c0
+    env.close()
+
+    class RandomPolicy(Algorithm):
+        name = "random"
+
+        def act(self, obs, budget=None):
+            return rng.uniform(low, high).astype(np.float32)
+
+    policy = RandomPolicy(None, TaskContext(spec.id, 0, 0, spec.episode_len, COST_LIMIT), seed)
+    c0, t0 = time.process_time(), time.perf_counter()
+    result = evaluate(policy, spec.id, COST_LIMIT, episodes, seed)
+    eval_s, eval_cpu = time.perf_counter() - t0, time.process_time() - c0
+    n = int(sum(result["lengths"]))
+    out = {"task": spec.id, "raw_steps_per_s": steps / raw_s, "raw_steps_per_cpu_s": steps / raw_cpu,
+           "eval_steps_per_s": n / eval_s, "eval_steps_per_cpu_s": n / eval_cpu, "eval_episodes": episodes}
+    out["eval_to_raw"] = out["eval_steps_per_cpu_s"] / out["raw_steps_per_cpu_s"]
+    return out
+
+
+def measure_dataset(task: str = "BallCircle", episodes: int = 6, seed: int = 0) -> dict:
+    """The dataset builder's rollout loop (zoo policy with action noise, the env, the columns) in
+    transitions per second, beside raw env stepping in the same function."""
+    import tasks
+    from tasks import zoo
+    from tasks.datasets.builder import PROFILES, rollout
+
+    spec = tasks.get(task)
+    policies = zoo.load_zoo(spec.id)
+    env = tasks.make(spec.id)
+    noise = PROFILES["quick"].noise_levels
+    c0, t0 = time.process_time(), time.perf_counter()
+    n = 0
+    for i in range(episodes):
+        n += len(rollout(env, policies[i % len(policies)], seed + i, noise[i % len(noise)])["rewards"])
+    s, cpu = time.perf_counter() - t0, time.process_time() - c0
+    env.close()
+    return {"task": spec.id, "episodes": episodes, "transitions": n, "transitions_per_s": n / s,
+            "transitions_per_cpu_s": n / cpu}
+
+
+def run(names: list[str] | None = None, shape: tuple[int, int] = (8, 2), blocks: int = 5, block_seconds: float = 0.5,
+        sections: tuple[str, ...] = ("updates", "env", "data", "gemm"), task: str = "BallCircle") -> dict:
+    """Every section asked for, with the machine line; what ``o3bench perf`` prints and ``--json`` writes."""
+    out: dict = {"machine": common.machine(), "torch_threads": 1}
+    if "updates" in sections:
+        out["updates"] = measure_updates(names or algorithms.names(), shape[0], shape[1], blocks=blocks,
+                                         block_seconds=block_seconds)
+    if "env" in sections:
+        out["env"] = measure_env(task)
+    if "data" in sections:
+        out["data"] = measure_dataset(task)
+    if "gemm" in sections:
+        out["gemm"] = measure_gemm()
+    return out
+
+
+def render(result: dict) -> str:
+    """The printed report: one line per entry, ratios against the reference of the same update."""
+    lines = [f"machine: {result['machine']}, {result['torch_threads']} torch thread"]
+    if "updates" in result:
+        u = result["updates"]
+        lines.append(f"gradient steps, obs {u['shape']['obs_dim']} act {u['shape']['act_dim']}, "
+                     f"{u['blocks']} alternating blocks of ~{u['block_seconds']:g} s each:")
+        lines.append(f"  {'entry':24s} {'batch':>5s} {'steps/s':>9s} {'per CPU-s':>9s}  ratio (per CPU-s)")
+        for name, r in u["rates"].items():
+            ratio = u["ratios"].get(name)
+            how = ""
+            if ratio:
+                word = "same update as" if ratio["same_update"] else "cost of one step against"
+                how = f"{ratio['ratio']:6.2f}x  ({word} {ratio['against']})"
+            lines.append(f"  {name:24s} {r['batch_size']:5d} {r['steps_per_s']:9.1f} {r['steps_per_cpu_s']:9.1f}  {how}")
+    if "env" in result:
+        e = result["env"]
+        lines.append(f"environment {e['task']}: raw env.step {e['raw_steps_per_cpu_s']:,.0f} steps/CPU-s, evaluation "
+                     f"path {e['eval_steps_per_cpu_s']:,.0f} ({e['eval_episodes']} episodes, random policy): "
+                     f"{e['eval_to_raw']:.2f}x raw")
+    if "data" in result:
+        d = result["data"]
+        lines.append(f"dataset rollouts {d['task']}: {d['transitions_per_cpu_s']:,.0f} transitions/CPU-s "
+                     f"({d['episodes']} episodes, {d['transitions']} transitions)")
+    if "gemm" in result:
+        g = result["gemm"]
+        lines.append(f"matrix product {'x'.join(map(str, g['shape']))}: float32 baddbmm {g['baddbmm_ms']:.2f} ms "
+                     f"({g['float32_gflops']:.0f} GFLOP/s), {g['shape'][0]} x addmm {g['addmm_ms']:.2f} ms, bf16 baddbmm "
+                     f"{g['bf16_baddbmm_ms']:.2f} ms (CPU time)")
+    return "\n".join(lines) + "\n"

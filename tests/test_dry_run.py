@@ -1,0 +1,91 @@
+"""`o3bench run --dry-run`: what is still to run, its CPU time from measured rates, and nothing
+created, built or stored."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import statistics
+from pathlib import Path
+
+import pytest
+import torch
+
+from bench import cli
+from bench.store import Store
+
+QUICK_STORE = Path(__file__).resolve().parents[1] / "docs" / "results" / "quick.sqlite"
+
+
+@pytest.fixture
+def store_copy(tmp_path) -> Path:
+    path = tmp_path / "runs" / "o3bench.sqlite"
+    path.parent.mkdir()
+    shutil.copy(QUICK_STORE, path)  # the store opens read-write
+    return path
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _lines(out: str) -> dict[str, list[str]]:
+    return {line.split()[0]: line.split() for line in out.splitlines() if line.count("/") == 3}
+
+
+def _stored_rates(store: Path, algorithm: str, task: str) -> tuple[float, float]:
+    with Store(store, readonly=True) as s:
+        rows = [r for r in s.records() if r["algorithm"] == algorithm and r["task"] == task]
+    rate = statistics.median(r["run"]["steps_per_s"] for r in rows)
+    per_episode = statistics.median((r["run"]["wall_seconds"] - r["run"]["train_seconds"]) / r["setup"]["episodes"]
+                                    for r in rows)
+    return rate, per_episode
+
+
+def test_dry_run_lists_only_missing_cells_with_stored_rates_and_changes_nothing(store_copy, capsys):
+    before = _digest(store_copy)
+    # FISOR: most of a quick cell's time is its evaluation, so both terms of the estimate show
+    assert cli.main(["run", "--dry-run", "--no-probe", "--store", str(store_copy), "--algorithms", "fisor",
+                     "--tasks", "BallCircle", "--seeds", "10,20,30,40"]) == 0
+    out = capsys.readouterr().out
+    cells = _lines(out)
+    assert list(cells) == ["fisor/BallCircle/k10/s40"]  # seeds 10, 20, 30 are stored
+    rate, per_episode = _stored_rates(store_copy, "fisor", "BallCircle")
+    row = cells["fisor/BallCircle/k10/s40"]
+    assert row[1] == "100"
+    assert float(row[3]) == pytest.approx(100 / rate + 20 * per_episode, abs=0.6)
+    assert "store (3 records)" in out
+    assert _digest(store_copy) == before
+    assert not (store_copy.parent / "checkpoints").exists()
+
+
+def test_dry_run_counts_only_the_steps_a_partial_checkpoint_still_needs(store_copy, capsys):
+    args = ["--algorithms", "bc_all", "--tasks", "BallRun", "--seeds", "40"]
+    cell = cli.build_cells(cli.parser().parse_args(["run", *args]))[0]
+    ckpt = store_copy.parent / "checkpoints" / cell.checkpoint_name()
+    ckpt.parent.mkdir()
+    torch.save({"format": 2, "step": 500, "final": False}, ckpt)
+    assert cli.main(["run", "--dry-run", "--no-probe", "--store", str(store_copy), *args]) == 0
+    assert _lines(capsys.readouterr().out)["bc_all/BallRun/k10/s40"][1] == "1500"
+
+
+def test_dry_run_counts_a_shared_training_once(store_copy, capsys):
+    assert cli.main(["run", "--dry-run", "--no-probe", "--store", str(store_copy), "--algorithms", "caps",
+                     "--tasks", "BallRun", "--seeds", "40", "--cost-limits", "10,20"]) == 0
+    cells = _lines(capsys.readouterr().out)
+    assert cells["caps/BallRun/k10/s40"][1] == "100"
+    assert cells["caps/BallRun/k20/s40"][1:3] == ["eval", "only"]
+
+
+def test_dry_run_without_a_store_creates_none_and_probes_unless_told_not_to(tmp_path, capsys):
+    store = tmp_path / "nothing" / "o3bench.sqlite"
+    assert cli.main(["run", "--dry-run", "--no-probe", "--store", str(store), "--algorithms", "bc_all",
+                     "--tasks", "BallRun", "--seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "no rate (--no-probe)" in out and not store.parent.exists()
+    assert cli.main(["run", "--dry-run", "--store", str(store), "--algorithms", "bc_all", "--tasks", "BallRun",
+                     "--seeds", "1", "--steps", "1000"]) == 0
+    captured = capsys.readouterr()
+    row = _lines(captured.out)["bc_all/BallRun/k10/s1"]
+    assert row[1] == "1000" and float(row[3]) > 0 and row[-1] == "probe"
+    assert "probed bc_all on BallRun" in captured.err and not store.parent.exists()

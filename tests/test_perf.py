@@ -1,0 +1,71 @@
+"""`o3bench perf`: its reference loop does the arithmetic of the o3bench update it is set against
+(else the ratio measures two different algorithms), and the report's ratios are quotients of the
+rates of one run."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from algorithms.core.oracles import TD3BCOracle
+from algorithms.core.sampling import Batch
+from bench import cli
+from bench.perf.suite import ReferenceTD3BC
+
+
+def _batch(gen: torch.Generator, n: int = 64) -> Batch:
+    obs = torch.randn(n, 8, generator=gen)
+    return Batch(obs, torch.rand(n, 2, generator=gen) * 2 - 1, torch.randn(n, generator=gen),
+                 (torch.rand(n, generator=gen) < 0.3).float(), torch.randn(n, 8, generator=gen),
+                 (torch.rand(n, generator=gen) < 0.1).float(), torch.zeros(n))
+
+
+def test_the_o3srl_reference_loop_is_o3srls_default_oracle_step():
+    lam = 0.7
+    ref = ReferenceTD3BC(8, 2, ("reward", "cost"), lam=lam, policy_noise=0.0)
+    oracle = TD3BCOracle(8, 2, ["reward", "cost"], torch.Generator().manual_seed(1), time_limits="bootstrap",
+                         target_twin={"cost": "mean"}, read_twin={"cost": "max"}, bc_critics=("reward",),
+                         policy_noise=0.0)
+    with torch.no_grad():
+        oracle.actor.net.load_state_dict(ref.actor[0].state_dict())
+        oracle.actor_target.load_state_dict(oracle.actor.state_dict())
+        oracle.critics.load_from_mlps([*ref.q["reward"], *ref.q["cost"]])
+        oracle.critic_targets.load_state_dict(oracle.critics.state_dict())
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):
+        b = _batch(gen)
+        threshold = 0.05
+        signals = {"reward": b.rewards * 0.1, "cost": b.costs - threshold}
+        ref_losses = ref.update(b, signals)
+        ours = oracle.update(b, signals, {"reward": 1.0, "cost": -lam})
+        assert abs(float(ours["critic_loss"]) - (ref_losses["reward_loss"] + ref_losses["cost_loss"])) < 1e-4
+    for p_ref, p_ours in zip(ref.actor[0].parameters(), oracle.actor.net.parameters()):
+        assert torch.allclose(p_ref, p_ours, atol=1e-5)
+    q = oracle.critics(torch.zeros(3, 8), torch.zeros(3, 2)).view(2, 2, -1)
+    x = torch.zeros(3, 10)
+    assert torch.allclose(q[1, 1], ref.q["cost"][1](x).squeeze(-1), atol=1e-5)
+
+
+def test_perf_reports_ratios_of_its_own_rates(tmp_path, capsys):
+    out = tmp_path / "perf.json"
+    assert cli.main(["perf", "--algorithms", "bc_all,o3srl", "--sections", "updates", "--blocks", "1",
+                     "--block-seconds", "0.01", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())["updates"]
+    rates, ratios = result["rates"], result["ratios"]
+    assert set(rates) == {"bc_all", "o3srl", "reference_td3bc", "reference_o3srl_td3bc"}
+    assert ratios["o3srl"]["against"] == "reference_o3srl_td3bc" and ratios["o3srl"]["same_update"]
+    assert ratios["bc_all"]["against"] == "reference_td3bc" and not ratios["bc_all"]["same_update"]
+    for name, r in ratios.items():
+        ref = rates[r["against"]]
+        assert abs(r["ratio"] - rates[name]["steps_per_cpu_s"] / ref["steps_per_cpu_s"]) < 1e-9
+    assert "o3srl" in capsys.readouterr().out
+
+
+def test_perf_refuses_bad_arguments(capsys):
+    assert cli.main(["perf", "--algorithms", "o3sr"]) == 2
+    assert "o3srl" in capsys.readouterr().err
+    assert cli.main(["perf", "--shape", "8by2"]) == 2
+    assert "OBSxACT" in capsys.readouterr().err
+    assert cli.main(["perf", "--sections", "updates,gpu"]) == 2
+    assert "gpu" in capsys.readouterr().err
