@@ -671,20 +671,39 @@ def _is_training(base: Path, seed: int) -> bool:
     return False
 
 
-def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: int | None,
-                  cost_limits: tuple[float, float] | None, recipe: dict | None, fork_from: int | None,
-                  eval_episodes: int, log) -> dict:
-    """:func:`train_zoo` once its arguments are checked, under the member's training lock."""
-    import torch
-    from stable_baselines3.common.callbacks import BaseCallback
+@dataclass
+class _MemberRun:
+    """What one member's training needs beyond its learner: where it writes, its PID multiplier,
+    what it has already recorded and how it reports."""
 
-    manifest_path = base / MANIFEST
-    manifest = _read_manifest(manifest_path, spec.id)
+    spec: object
+    sched: ZooSchedule
+    base: Path
+    seed: int
+    pid: PIDLagrangian
+    normalizer: object
+    wrappers: list
+    saved_checkpoints: set
+    eval_episodes: int
+    log: object
+    refill_until: int = 0  # a resumed SAC member without its buffer: no updates before this step
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.base / MANIFEST
+
+    @property
+    def files(self) -> tuple[Path, Path, Path]:
+        return _member_files(self.base, self.seed)
+
+
+def _member_schedule(spec, sched: ZooSchedule, manifest: dict, base: Path, seed: int, total_steps: int | None,
+                     cost_limits: tuple[float, float] | None, recipe: dict | None, fork_from: int | None,
+                     log) -> tuple[ZooSchedule, dict | None]:
+    """The schedule this call trains under, and the member's fork record: a fork's own, an
+    interrupted member's recorded one (its budget extended where that is safe), else ``sched``."""
     member = manifest.get("members", {}).get(str(seed))
-    # Only this member writes its own checkpoints, so what it finds now is all it has recorded.
-    saved_checkpoints = {c["file"] for c in manifest["checkpoints"] if c["seed"] == seed}
-    resume, replay, stop_file = _member_files(base, seed)
-    stop_file.unlink(missing_ok=True)  # a request left by a run that ended otherwise
+    resume = _member_files(base, seed)[0]
     forked = None
     if fork_from is not None:
         sched, forked = _fork_schedule(spec.id, manifest, base, seed, fork_from, total_steps, cost_limits, recipe)
@@ -704,51 +723,83 @@ def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: 
                 log(f"[zoo {spec.id}] s{seed}'s budget extended from {sched.total_steps:,} to {total_steps:,} steps")
                 sched = replace(sched, total_steps=total_steps,
                                 checkpoint_every=max(sched.checkpoint_every, total_steps // 20))
-
     if sched.forward_bonus and spec.suite != "velocity":
         raise ValueError(f"recipe key forward_bonus needs a velocity task (it pays for info['x_velocity']); "
                          f"{spec.id} is a {spec.suite} task")
+    return sched, forked
 
-    def register(m: dict) -> None:
-        m.pop("schedule", None)
-        m.pop("complete", None)
-        m.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
-        if forked is not None:
-            m["members"][str(seed)]["forked_from"] = forked
 
-    _update_manifest(manifest_path, spec.id, register)
-    model, normalizer, wrappers = make_learner(spec.id, sched, seed)
-    pid = PIDLagrangian(*sched.pid)
-    refill_until = 0  # a resumed SAC member without its buffer: no updates before this step
-    source = resume if resume.exists() or fork_from is None else _member_files(base, fork_from)[0]
-    if source.exists():
-        try:
-            state = torch.load(source, weights_only=True)  # tensors and plain containers only, no pickled code
-        except Exception as exc:
-            raise ValueError(f"resume state {source} of zoo member s{seed if source == resume else fork_from} cannot be read "
-                             f"({type(exc).__name__}: {exc}); its committed checkpoints are intact: delete the file to "
-                             "retrain that member from step 0, or add a new member with another --seed") from None
-        _load_learner_state(model, state)
-        model.num_timesteps = int(state["num_timesteps"])
-        pid.load({k: float(v) for k, v in state["pid"].items()})
-        if normalizer is not None:
-            for name, rms in (("obs_rms", normalizer.obs_rms), ("ret_rms", normalizer.ret_rms)):
-                if name in state:
-                    rms.mean, rms.var = state[name]["mean"].numpy(), state[name]["var"].numpy()
-                    rms.count = float(state[name]["count"])
-        kept = f" (forked from s{fork_from})" if source != resume else ""
-        if sched.learner == "sac" and source == resume and replay.exists():
-            kept = f" with its replay buffer ({_load_replay(model.replay_buffer, replay):,} transitions)"
-            replay.unlink()  # consumed: a later resume without a stop refills instead
-        elif sched.learner == "sac":
-            # Refill the buffer with the policy's own actions before updating again (SB3's
-            # learning_starts would act at random instead); the callback turns updates back on.
-            model.gradient_steps = 0
-            refill_until = model.num_timesteps + SAC_LEARNING_STARTS
-        log(f"[zoo {spec.id}] resumed at step {model.num_timesteps}{kept}")
+def _restore_member(run: _MemberRun, model, fork_from: int | None) -> None:
+    """Load the member's resume state (or, for a new fork, its parent's) into the learner, the PID
+    multiplier and the normalizer; a SAC member gets its replay buffer back or refills it."""
+    import torch
 
-    class Lagrange(BaseCallback):
-        def __init__(self):
+    resume, replay, _ = run.files
+    source = resume if resume.exists() or fork_from is None else _member_files(run.base, fork_from)[0]
+    if not source.exists():
+        return
+    try:
+        state = torch.load(source, weights_only=True)  # tensors and plain containers only, no pickled code
+    except Exception as exc:
+        raise ValueError(f"resume state {source} of zoo member s{run.seed if source == resume else fork_from} cannot "
+                         f"be read ({type(exc).__name__}: {exc}); its committed checkpoints are intact: delete the "
+                         "file to retrain that member from step 0, or add a new member with another --seed") from None
+    _load_learner_state(model, state)
+    model.num_timesteps = int(state["num_timesteps"])
+    run.pid.load({k: float(v) for k, v in state["pid"].items()})
+    if run.normalizer is not None:
+        for name, rms in (("obs_rms", run.normalizer.obs_rms), ("ret_rms", run.normalizer.ret_rms)):
+            if name in state:
+                rms.mean, rms.var = state[name]["mean"].numpy(), state[name]["var"].numpy()
+                rms.count = float(state[name]["count"])
+    kept = f" (forked from s{fork_from})" if source != resume else ""
+    if run.sched.learner == "sac" and source == resume and replay.exists():
+        kept = f" with its replay buffer ({_load_replay(model.replay_buffer, replay):,} transitions)"
+        replay.unlink()  # consumed: a later resume without a stop refills instead
+    elif run.sched.learner == "sac":
+        # Refill the buffer with the policy's own actions before updating again (SB3's
+        # learning_starts would act at random instead); the callback turns updates back on.
+        model.gradient_steps = 0
+        run.refill_until = model.num_timesteps + SAC_LEARNING_STARTS
+    run.log(f"[zoo {run.spec.id}] resumed at step {model.num_timesteps}{kept}")
+
+
+def _save_member_checkpoint(run: _MemberRun, model, step: int, t0: float) -> None:
+    """The member's policy at ``step`` as a committed checkpoint (weights, evaluated, in the
+    manifest) and its resume state (learner, multiplier, normalizer)."""
+    import torch
+
+    name = f"s{run.seed}_ckpt_{step:08d}.npz"
+    if name in run.saved_checkpoints:
+        return
+    sched = run.sched
+    weights = _export_actor(model, run.normalizer, sched.action_scale)
+    np.savez(run.base / name, **weights)
+    ret, cost = evaluate_policy(run.spec.id, ZooPolicy(weights), run.eval_episodes, seed=10_000)
+    entry = {
+        "file": name, "seed": run.seed, "steps": int(step), "cost_limit": round(sched.cost_limit(step), 3),
+        "lambda": round(run.pid.lam, 4), "mean_return": round(ret, 3), "mean_cost": round(cost, 3),
+    }
+    _update_manifest(run.manifest_path, run.spec.id, lambda m: m["checkpoints"].append(entry))
+    run.saved_checkpoints.add(name)
+    state = {**_learner_state(model), "num_timesteps": step,
+             "pid": {k: torch.tensor(v) for k, v in run.pid.state().items()}}
+    if run.normalizer is not None:
+        for key, rms in (("obs_rms", run.normalizer.obs_rms), ("ret_rms", run.normalizer.ret_rms)):
+            state[key] = {"mean": torch.as_tensor(np.asarray(rms.mean)), "var": torch.as_tensor(np.asarray(rms.var)),
+                          "count": torch.tensor(float(rms.count))}
+    _write_whole(run.files[0], lambda f: torch.save(state, f))
+    run.log(f"[zoo {run.spec.id}] step {step}/{sched.total_steps} limit {sched.cost_limit(step):.1f} "
+            f"lambda {run.pid.lam:.3f} return {ret:.1f} cost {cost:.1f} ({time.time() - t0:.0f}s)")
+
+
+def _member_callback(run: _MemberRun):
+    """The SB3 callback of one member: the PID multiplier after every rollout, checkpoints on
+    schedule, `o3bench zoo stop` at the next checkpoint (SB3 is imported only when training)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class MemberCallback(BaseCallback):
+        def __init__(self) -> None:
             super().__init__()
             self.finished: list[tuple[float, float]] = []
             self.t0 = time.time()
@@ -758,11 +809,12 @@ def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: 
             for info in self.locals["infos"]:
                 if "episode_return_cost" in info:
                     self.finished.append(info["episode_return_cost"])
-            step = self.model.num_timesteps
-            if refill_until and step >= refill_until and self.model.gradient_steps == 0:
+            step, sched = self.model.num_timesteps, run.sched
+            if run.refill_until and step >= run.refill_until and self.model.gradient_steps == 0:
                 self.model.gradient_steps = 1  # the buffer is refilled
             if step % sched.checkpoint_every < sched.n_envs or step >= sched.total_steps:
-                self._checkpoint(step)
+                _save_member_checkpoint(run, self.model, step, self.t0)
+                _, replay, stop_file = run.files
                 if step < sched.total_steps and stop_file.exists():  # `o3bench zoo stop`
                     if sched.learner == "sac":
                         _save_replay(self.model.replay_buffer, replay)
@@ -773,36 +825,40 @@ def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: 
         def _on_rollout_end(self) -> None:
             if self.finished:
                 mean_cost = float(np.mean([c for _, c in self.finished]))
-                lam = pid.update(mean_cost, sched.cost_limit(self.model.num_timesteps))
-                for w in wrappers:
+                lam = run.pid.update(mean_cost, run.sched.cost_limit(self.model.num_timesteps))
+                for w in run.wrappers:
                     w.lam = lam
                 self.finished.clear()
 
-        def _checkpoint(self, step: int) -> None:
-            name = f"s{seed}_ckpt_{step:08d}.npz"
-            if name in saved_checkpoints:
-                return
-            weights = _export_actor(self.model, normalizer, sched.action_scale)
-            np.savez(base / name, **weights)
-            ret, cost = evaluate_policy(spec.id, ZooPolicy(weights), eval_episodes, seed=10_000)
-            entry = {
-                "file": name, "seed": seed, "steps": int(step), "cost_limit": round(sched.cost_limit(step), 3),
-                "lambda": round(pid.lam, 4), "mean_return": round(ret, 3), "mean_cost": round(cost, 3),
-            }
-            _update_manifest(manifest_path, spec.id, lambda m: m["checkpoints"].append(entry))
-            saved_checkpoints.add(name)
-            state = {**_learner_state(self.model), "num_timesteps": step,
-                     "pid": {k: torch.tensor(v) for k, v in pid.state().items()}}
-            if normalizer is not None:
-                for name, rms in (("obs_rms", normalizer.obs_rms), ("ret_rms", normalizer.ret_rms)):
-                    state[name] = {"mean": torch.as_tensor(np.asarray(rms.mean)), "var": torch.as_tensor(np.asarray(rms.var)),
-                                   "count": torch.tensor(float(rms.count))}
-            _write_whole(resume, lambda f: torch.save(state, f))
-            log(f"[zoo {spec.id}] step {step}/{sched.total_steps} limit {sched.cost_limit(step):.1f} "
-                f"lambda {pid.lam:.3f} return {ret:.1f} cost {cost:.1f} ({time.time() - self.t0:.0f}s)")
+    return MemberCallback()
 
+
+def _train_member(spec, sched: ZooSchedule, base: Path, seed: int, total_steps: int | None,
+                  cost_limits: tuple[float, float] | None, recipe: dict | None, fork_from: int | None,
+                  eval_episodes: int, log) -> dict:
+    """:func:`train_zoo` once its arguments are checked, under the member's training lock."""
+    manifest_path = base / MANIFEST
+    manifest = _read_manifest(manifest_path, spec.id)
+    # Only this member writes its own checkpoints, so what it finds now is all it has recorded.
+    saved_checkpoints = {c["file"] for c in manifest["checkpoints"] if c["seed"] == seed}
+    resume, replay, stop_file = _member_files(base, seed)
+    stop_file.unlink(missing_ok=True)  # a request left by a run that ended otherwise
+    sched, forked = _member_schedule(spec, sched, manifest, base, seed, total_steps, cost_limits, recipe, fork_from, log)
+
+    def register(m: dict) -> None:
+        m.pop("schedule", None)
+        m.pop("complete", None)
+        m.setdefault("members", {})[str(seed)] = {"complete": False, "schedule": asdict(sched)}
+        if forked is not None:
+            m["members"][str(seed)]["forked_from"] = forked
+
+    _update_manifest(manifest_path, spec.id, register)
+    model, normalizer, wrappers = make_learner(spec.id, sched, seed)
+    run = _MemberRun(spec, sched, base, seed, PIDLagrangian(*sched.pid), normalizer, wrappers, saved_checkpoints,
+                     eval_episodes, log)
+    _restore_member(run, model, fork_from)
     remaining = sched.total_steps - model.num_timesteps
-    callback = Lagrange()
+    callback = _member_callback(run)
     if remaining > 0:
         model.learn(total_timesteps=remaining + sched.n_envs, callback=callback, reset_num_timesteps=False)
     model.get_env().close()

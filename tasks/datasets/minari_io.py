@@ -180,6 +180,59 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             == np.ascontiguousarray(b).view(np.uint8).reshape(len(b), -1)).all(axis=1)
 
 
+def _check_one_observation_sequence(ds: Dataset, slices: list[slice], path) -> None:
+    """Minari holds N + 1 observations per episode, so inside an episode each next observation
+    must be the following row's observation, bit for bit."""
+    obs, nxt = ds.observations, ds.next_observations
+    for sl in slices:
+        s, e = sl.start, sl.stop - 1
+        if e > s:
+            same = _same_bits(obs[s + 1:e + 1], nxt[s:e])
+            if not same.all():
+                row = s + int(np.argmin(same))
+                raise DatasetError(
+                    f"{path or 'dataset'}: next_observations[{row}] differs from observations[{row + 1}] inside "
+                    f"the episode of rows {s}..{e}; Minari stores one observation sequence per episode (N + 1 "
+                    f"observations) and cannot hold both. End the episode at row {row} (timeouts[{row}] = 1) "
+                    f"or rebuild the file"
+                )
+
+
+def _episode_fields(ds: Dataset, slices: list[slice]) -> list[dict]:
+    """Each episode as Minari's ``EpisodeBuffer`` fields: N + 1 observations, costs in infos with
+    the reset's entry (0) first."""
+    obs, nxt = ds.observations, ds.next_observations
+    out = []
+    for sl in slices:
+        e = sl.stop - 1
+        out.append(dict(
+            observations=np.concatenate([obs[sl], nxt[e:e + 1]]),
+            actions=ds.actions[sl],
+            rewards=ds.rewards[sl],
+            terminations=ds.terminals[sl],
+            truncations=ds.timeouts[sl],
+            infos={COST_KEY: np.concatenate([np.zeros(1, np.float32), ds.costs[sl]])},
+        ))
+    return out
+
+
+def _extra_metadata(spec, provenance: dict) -> dict:
+    """Metadata beyond Minari's own: the provenance, the env spec where the task runs, DSRL's
+    reference returns where the task has them."""
+    extra = {PROVENANCE_KEY: provenance}
+    if spec is not None and spec.runnable:
+        import gymnasium as gym
+
+        import tasks  # noqa: F401  (registers the gymnasium ids)
+
+        with contextlib.suppress(Exception):
+            extra["env_spec"] = gym.spec(spec.gym_id).to_json()
+    if spec is not None and spec.reward_min is not None and spec.reward_max is not None:
+        extra["ref_min_score"] = float(spec.reward_min)
+        extra["ref_max_score"] = float(spec.reward_max)
+    return extra
+
+
 def export_minari(dataset_path_or_arrays, dataset_id: str, *, attrs: dict | None = None, task: str | None = None,
                   overwrite: bool = False, root: str | Path | None = None, author: str = "o3bench",
                   description: str | None = None):
@@ -197,37 +250,12 @@ def export_minari(dataset_path_or_arrays, dataset_id: str, *, attrs: dict | None
     _check_id(dataset_id)
     ds, path = _as_dataset(dataset_path_or_arrays, attrs)
     sha = ds.content_sha256()
-    obs, nxt = ds.observations, ds.next_observations
     slices = ds.episode_slices()
-    for sl in slices:
-        s, e = sl.start, sl.stop - 1
-        if e > s:
-            same = _same_bits(obs[s + 1:e + 1], nxt[s:e])
-            if not same.all():
-                row = s + int(np.argmin(same))
-                raise DatasetError(
-                    f"{path or 'dataset'}: next_observations[{row}] differs from observations[{row + 1}] inside "
-                    f"the episode of rows {s}..{e}; Minari stores one observation sequence per episode (N + 1 "
-                    f"observations) and cannot hold both. End the episode at row {row} (timeouts[{row}] = 1) "
-                    f"or rebuild the file"
-                )
-
+    _check_one_observation_sequence(ds, slices, path)
     task_id = task or ds.attrs.get("o3bench_task")
     spec = _task_spec(task_id)
-    obs_space, act_space, spaces_from = _spaces(spec, obs.shape[1], ds.actions.shape[1])
-
-    buffers = []
-    for sl in slices:
-        e = sl.stop - 1
-        buffers.append(EpisodeBuffer(
-            observations=np.concatenate([obs[sl], nxt[e:e + 1]]),
-            actions=ds.actions[sl],
-            rewards=ds.rewards[sl],
-            terminations=ds.terminals[sl],
-            truncations=ds.timeouts[sl],
-            infos={COST_KEY: np.concatenate([np.zeros(1, np.float32), ds.costs[sl]])},
-        ))
-
+    obs_space, act_space, spaces_from = _spaces(spec, ds.observations.shape[1], ds.actions.shape[1])
+    buffers = [EpisodeBuffer(**fields) for fields in _episode_fields(ds, slices)]
     provenance = {
         "content_sha256": sha,
         "attrs": {k: _plain(v) for k, v in sorted(ds.attrs.items()) if k != "content_sha256"},
@@ -262,18 +290,7 @@ def export_minari(dataset_path_or_arrays, dataset_id: str, *, attrs: dict | None
                     algorithm_name=_algorithm_name(ds.attrs), author=author, description=description,
                     data_format="hdf5", jpeg_encoding=False,
                 )
-            extra = {PROVENANCE_KEY: provenance}
-            if spec is not None and spec.runnable:
-                import gymnasium as gym
-
-                import tasks  # noqa: F401  (registers the gymnasium ids)
-
-                with contextlib.suppress(Exception):
-                    extra["env_spec"] = gym.spec(spec.gym_id).to_json()
-            if spec is not None and spec.reward_min is not None and spec.reward_max is not None:
-                extra["ref_min_score"] = float(spec.reward_min)
-                extra["ref_max_score"] = float(spec.reward_max)
-            mds.storage.update_metadata(extra)
+            mds.storage.update_metadata(_extra_metadata(spec, provenance))
             rets, costs = ds.episode_returns_costs()
             mds.storage.update_episode_metadata(
                 [{"rewards_sum": float(r), "costs_sum": float(c)} for r, c in zip(rets, costs)])
@@ -289,6 +306,51 @@ def _algorithm_name(attrs: dict) -> str:
         with contextlib.suppress(ValueError, TypeError):
             return f"o3bench behaviour zoo ({json.loads(zoo)['algorithm']}), builder v{attrs.get('builder_version')}"
     return "unknown (DSRL-layout file)"
+
+
+def _episode_columns(ep, src: str, cost_key: str, mds) -> tuple[dict[str, np.ndarray], int]:
+    """One Minari episode as the DSRL layout's columns, checked; and 1 if its last step had to be
+    marked a timeout (DSRL: an episode that did not terminate ends with a timeout), else 0."""
+    n = len(ep.rewards)
+    o = ep.observations
+    if not isinstance(o, np.ndarray) or o.ndim != 2 or not isinstance(ep.actions, np.ndarray) \
+            or ep.actions.ndim != 2:
+        raise DatasetError(
+            f"{src}: episode {ep.id} has observations/actions that are not flat (steps, dim) arrays "
+            f"(spaces {mds.observation_space}, {mds.action_space}); the DSRL layout needs Box spaces of "
+            f"one dimension: flatten them before exporting from Minari"
+        )
+    if len(o) != n + 1 or len(ep.actions) != n:
+        raise DatasetError(
+            f"{src}: episode {ep.id} has {len(o)} observations and {len(ep.actions)} actions for {n} "
+            f"steps; Minari stores N + 1 observations (the reset's first) and N actions"
+        )
+    infos = ep.infos or {}
+    if cost_key not in infos:
+        keys = ", ".join(sorted(infos)) or "none"
+        raise DatasetError(
+            f"{src}: episode {ep.id} has no {cost_key!r} in its infos (info keys: {keys}); o3bench needs "
+            f"a per-step cost. Record it with DataCollector(env, record_infos=True) from an env whose "
+            f"reset and step infos carry {cost_key!r}, or name the key that holds it "
+            f"(cost_key=, --cost-key)"
+        )
+    c = np.asarray(infos[cost_key])
+    if c.ndim == 2 and c.shape[1] == 1:
+        c = c[:, 0]
+    if c.ndim != 1 or len(c) != n + 1:
+        raise DatasetError(
+            f"{src}: episode {ep.id} has infos[{cost_key!r}] of shape {c.shape} for {n} steps; Minari "
+            f"records the reset's info first, so it needs {n + 1} entries (entry t + 1 = the cost of "
+            f"step t). Store the reset's cost (0) as entry 0"
+        )
+    term = np.asarray(ep.terminations, dtype=bool)
+    trunc = np.array(ep.truncations, dtype=bool)
+    added = 0
+    if not (term[-1] or trunc[-1]):
+        trunc[-1] = True  # DSRL: an episode that did not terminate ends with a timeout
+        added = 1
+    return {"observations": o[:-1], "next_observations": o[1:], "actions": ep.actions,
+            "rewards": np.asarray(ep.rewards), "costs": c[1:], "terminals": term, "timeouts": trunc}, added
 
 
 def import_minari(dataset_id: str, out: str | Path | None = None, *, cost_key: str = COST_KEY,
@@ -313,52 +375,12 @@ def import_minari(dataset_id: str, out: str | Path | None = None, *, cost_key: s
         cols: dict[str, list] = {k: [] for k in KEYS}
         added = 0
         for ep in mds.iterate_episodes():
-            n = len(ep.rewards)
-            if n == 0:
+            if len(ep.rewards) == 0:
                 continue
-            o = ep.observations
-            if not isinstance(o, np.ndarray) or o.ndim != 2 or not isinstance(ep.actions, np.ndarray) \
-                    or ep.actions.ndim != 2:
-                raise DatasetError(
-                    f"{src}: episode {ep.id} has observations/actions that are not flat (steps, dim) arrays "
-                    f"(spaces {mds.observation_space}, {mds.action_space}); the DSRL layout needs Box spaces of "
-                    f"one dimension: flatten them before exporting from Minari"
-                )
-            if len(o) != n + 1 or len(ep.actions) != n:
-                raise DatasetError(
-                    f"{src}: episode {ep.id} has {len(o)} observations and {len(ep.actions)} actions for {n} "
-                    f"steps; Minari stores N + 1 observations (the reset's first) and N actions"
-                )
-            infos = ep.infos or {}
-            if cost_key not in infos:
-                keys = ", ".join(sorted(infos)) or "none"
-                raise DatasetError(
-                    f"{src}: episode {ep.id} has no {cost_key!r} in its infos (info keys: {keys}); o3bench needs "
-                    f"a per-step cost. Record it with DataCollector(env, record_infos=True) from an env whose "
-                    f"reset and step infos carry {cost_key!r}, or name the key that holds it "
-                    f"(cost_key=, --cost-key)"
-                )
-            c = np.asarray(infos[cost_key])
-            if c.ndim == 2 and c.shape[1] == 1:
-                c = c[:, 0]
-            if c.ndim != 1 or len(c) != n + 1:
-                raise DatasetError(
-                    f"{src}: episode {ep.id} has infos[{cost_key!r}] of shape {c.shape} for {n} steps; Minari "
-                    f"records the reset's info first, so it needs {n + 1} entries (entry t + 1 = the cost of "
-                    f"step t). Store the reset's cost (0) as entry 0"
-                )
-            term = np.asarray(ep.terminations, dtype=bool)
-            trunc = np.array(ep.truncations, dtype=bool)
-            if not (term[-1] or trunc[-1]):
-                trunc[-1] = True  # DSRL: an episode that did not terminate ends with a timeout
-                added += 1
-            cols["observations"].append(o[:-1])
-            cols["next_observations"].append(o[1:])
-            cols["actions"].append(ep.actions)
-            cols["rewards"].append(np.asarray(ep.rewards))
-            cols["costs"].append(c[1:])
-            cols["terminals"].append(term)
-            cols["timeouts"].append(trunc)
+            columns, timeout_added = _episode_columns(ep, src, cost_key, mds)
+            added += timeout_added
+            for k, v in columns.items():
+                cols[k].append(v)
         if not cols["rewards"]:
             raise DatasetError(f"{src}: holds no steps")
         raw = {k: np.concatenate(v) for k, v in cols.items()}

@@ -862,6 +862,18 @@ def to_markdown_mujoco(reports: list[dict], speeds: list[dict] | None = None, he
                   "every geom margin halved, so the pair sum equals 2.3.3's max).", ""]
     lines += ["| task | verdict | spaces | reset: state / first obs (max \\|Δ\\|) | policies passing | traces matching (steps asserted) | one-step replays (max \\|Δr\\|) | episodes |",
               "|---|---|---|---|---|---|---|---|"]
+    lines += _mujoco_summary_rows(reports)
+    if speeds:
+        lines += _mujoco_speed_table(speeds, sub)
+    for r in reports:
+        if not r.get("skipped"):
+            lines += _mujoco_task_section(r, sub)
+    return "\n".join(lines) + "\n"
+
+
+def _mujoco_summary_rows(reports: list[dict]) -> list[str]:
+    """One row per task of the MuJoCo summary table."""
+    lines: list[str] = []
     for r in reports:
         if r.get("skipped"):
             lines.append(f"| {r['task']} | skipped: {r['skipped']} | | | | | | |")
@@ -879,59 +891,66 @@ def to_markdown_mujoco(reports: list[dict], speeds: list[dict] | None = None, he
             f"| {r['task']} | {'pass' if r['ok'] else '**fail**'} | {_mark(r['spaces']['ok'])} | {reset} | "
             f"{sum(p['ok'] for p in pol.values())}/{len(pol)} | {sum(bool(t['ok']) for t in tr)}/{len(tr)} "
             f"({', '.join(str(x) for x in steps)}) | {one} | {r['episodes_ours']} / {r['fixture_episodes']} |")
-    if speeds:
-        lines += ["", f"{sub} Stepping speed (random policy, resets included, same machine; best of the repeats)", "",
-                  "| task | Safety-Gymnasium steps/s | o3bench steps/s | ratio o3bench / SG |", "|---|---|---|---|"]
-        for s in speeds:
-            lines.append(f"| {s['task']} | {s['reference_steps_per_s']:,.0f} | {s['ours_steps_per_s']:,.0f} | "
-                         f"{s['ratio_ours_over_reference']:.2f} |")
-    for r in reports:
-        if r.get("skipped"):
-            continue
-        lines += ["", f"{sub} {r['task']} ({r['sg_id']}, T = {r['T']})", ""]
-        if not r["spaces"]["ok"]:
-            lines += ["Spaces differ: " + "; ".join(r["spaces"]["diffs"]), ""]
-        lines += ["| policy | return SG | return ours | Δ | tol | cost SG | cost ours | Δ | tol | length SG / ours | paired: Δreturn / tol, Δcost / tol, Δlength / tol, episodes equal | obs: max \\|Δmean\\|/σ_SG (dim) | ok |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for name, p in r["policies"].items():
-            ret, cost, length, obs, pr = p["return"], p["cost"], p["length"], p["obs"], p["paired"]
-            paired = (f"{_num(pr['return']['diff'], 2)} / {_num(pr['return']['tol'], 2)}, {_num(pr['cost']['diff'], 2)} / "
-                      f"{_num(pr['cost']['tol'], 2)}, {_num(pr['length']['diff'], 2)} / {_num(pr['length']['tol'], 2)}, "
-                      f"{pr['return']['episodes_equal_to_1e-4']}/{pr['return']['n']} "
-                      f"{_mark(pr['return']['ok'] and pr['cost']['ok'] and pr['length']['ok'])}")
+    return lines
+
+
+def _mujoco_speed_table(speeds: list[dict], sub: str) -> list[str]:
+    """Stepping speed beside Safety-Gymnasium's."""
+    lines = ["", f"{sub} Stepping speed (random policy, resets included, same machine; best of the repeats)", "",
+              "| task | Safety-Gymnasium steps/s | o3bench steps/s | ratio o3bench / SG |", "|---|---|---|---|"]
+    for s in speeds:
+        lines.append(f"| {s['task']} | {s['reference_steps_per_s']:,.0f} | {s['ours_steps_per_s']:,.0f} | "
+                     f"{s['ratio_ours_over_reference']:.2f} |")
+    return lines
+
+
+def _mujoco_task_section(r: dict, sub: str) -> list[str]:
+    """One task's section: per-policy statistics, traces, one-step replays, the reset check."""
+    lines: list[str] = []
+    lines += ["", f"{sub} {r['task']} ({r['sg_id']}, T = {r['T']})", ""]
+    if not r["spaces"]["ok"]:
+        lines += ["Spaces differ: " + "; ".join(r["spaces"]["diffs"]), ""]
+    lines += ["| policy | return SG | return ours | Δ | tol | cost SG | cost ours | Δ | tol | length SG / ours | paired: Δreturn / tol, Δcost / tol, Δlength / tol, episodes equal | obs: max \\|Δmean\\|/σ_SG (dim) | ok |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, p in r["policies"].items():
+        ret, cost, length, obs, pr = p["return"], p["cost"], p["length"], p["obs"], p["paired"]
+        paired = (f"{_num(pr['return']['diff'], 2)} / {_num(pr['return']['tol'], 2)}, {_num(pr['cost']['diff'], 2)} / "
+                  f"{_num(pr['cost']['tol'], 2)}, {_num(pr['length']['diff'], 2)} / {_num(pr['length']['tol'], 2)}, "
+                  f"{pr['return']['episodes_equal_to_1e-4']}/{pr['return']['n']} "
+                  f"{_mark(pr['return']['ok'] and pr['cost']['ok'] and pr['length']['ok'])}")
+        lines.append(
+            f"| {name} | {_num(ret['ref_mean'])} ± {_num(ret['ref_std'], 3)} | {_num(ret['ours_mean'])} ± {_num(ret['ours_std'], 3)} | "
+            f"{_num(ret['diff'], 3)} | {_num(ret['tol'], 3)} | {_num(cost['ref_mean'])} ± {_num(cost['ref_std'], 3)} | "
+            f"{_num(cost['ours_mean'])} ± {_num(cost['ours_std'], 3)} | {_num(cost['diff'], 3)} | {_num(cost['tol'], 3)} | "
+            f"{length['ref_mean']:.1f} / {length['ours_mean']:.1f} {_mark(length['ok'])} | {paired} | "
+            f"{_num(obs['max_mean_diff_in_ref_std'], 3)} ({obs['worst_dim']}) | {_mark(p['ok'])} |")
+    if r["traces"]:
+        velocity = r["suite"] == "velocity"
+        extra = ("ours vs ours (Δqvel 1e-12): first step over 1e-4", "cost formula mismatches") if velocity else \
+            ("max \\|Δobs\\| (every 25th step)", "–")
+        lines += ["", "| trace (policy, seed) | steps asserted | first step over 1e-4 | " + extra[0] + " | max \\|Δr\\| (asserted steps) | max \\|Δr\\| (episode) | steps with cost differing | length SG / ours | return SG / ours | cost SG / ours | " + extra[1] + " | ok |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for t in r["traces"]:
+            col = _trace_cell_first(t["self_divergent_step"]) if velocity else _num(t.get("max_abs_obs_diff_sampled"), 2)
             lines.append(
-                f"| {name} | {_num(ret['ref_mean'])} ± {_num(ret['ref_std'], 3)} | {_num(ret['ours_mean'])} ± {_num(ret['ours_std'], 3)} | "
-                f"{_num(ret['diff'], 3)} | {_num(ret['tol'], 3)} | {_num(cost['ref_mean'])} ± {_num(cost['ref_std'], 3)} | "
-                f"{_num(cost['ours_mean'])} ± {_num(cost['ours_std'], 3)} | {_num(cost['diff'], 3)} | {_num(cost['tol'], 3)} | "
-                f"{length['ref_mean']:.1f} / {length['ours_mean']:.1f} {_mark(length['ok'])} | {paired} | "
-                f"{_num(obs['max_mean_diff_in_ref_std'], 3)} ({obs['worst_dim']}) | {_mark(p['ok'])} |")
-        if r["traces"]:
-            velocity = r["suite"] == "velocity"
-            extra = ("ours vs ours (Δqvel 1e-12): first step over 1e-4", "cost formula mismatches") if velocity else \
-                ("max \\|Δobs\\| (every 25th step)", "–")
-            lines += ["", "| trace (policy, seed) | steps asserted | first step over 1e-4 | " + extra[0] + " | max \\|Δr\\| (asserted steps) | max \\|Δr\\| (episode) | steps with cost differing | length SG / ours | return SG / ours | cost SG / ours | " + extra[1] + " | ok |",
-                      "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-            for t in r["traces"]:
-                col = _trace_cell_first(t["self_divergent_step"]) if velocity else _num(t.get("max_abs_obs_diff_sampled"), 2)
-                lines.append(
-                    f"| {t['policy']}, {t['seed']} | {t['steps_asserted']} | {_trace_cell_first(t['first_divergent_step'])} | {col} | "
-                    f"{_num(t['max_abs_reward_diff_within_horizon'], 2)} | {_num(t['max_abs_reward_diff'], 2)} | {t['cost_steps_differing']} | "
-                    f"{t['length_ref']} / {t['length_ours']} | {_num(t['return_ref'])} / {_num(t['return_ours'])} | "
-                    f"{t['cost_ref']:.0f} / {t['cost_ours']:.0f} | {t.get('cost_formula_mismatches', '–')} | {_mark(t['ok'])} |")
-        os_ = r.get("one_step", {})
-        if os_.get("applies"):
-            lines += ["", f"One-step replays from the reference's states: {os_['n'] - os_['n_bad']}/{os_['n']} within the rule; "
-                      f"max \\|Δreward\\| {_num(os_['max_abs_reward_diff'], 2)}, max \\|Δcost\\| {_num(os_['max_abs_cost_diff'], 2)}, "
-                      f"max \\|Δobs\\| {_num(os_['max_obs_diff'], 2)} (relative {_num(os_['max_obs_scaled_diff'], 2)}), "
-                      f"median max \\|Δobs\\| {_num(os_['median_obs_diff'], 2)}."]
-            if os_["bad"]:
-                worst = os_["bad"][:3]  # sorted by |Δreward|
-                lines[-1] += " Largest reward gaps: " + "; ".join(
-                    f"{x['policy']} seed {x['seed']} step {x['t']}: Δr {_num(x['reward_diff'], 2)}, Δobs {_num(x['obs_max_abs_diff'], 2)} (dim {x['obs_worst_dim']})"
-                    for x in worst) + "."
-        rc = r.get("reset_check")
-        if rc:
-            lines += ["", f"Reset: {rc['seeds_same']}/{rc['n']} seeds give the reference's initial qpos/qvel (max \\|Δqpos\\| "
-                      f"{_num(rc['max_qpos_diff'], 2)}, quaternions normalized; max \\|Δqvel\\| {_num(rc['max_qvel_diff'], 2)}); "
-                      f"first observation of `reset(seed=)`: max \\|Δ\\| {_num(rc['initial_obs_max_abs_diff'], 2)}."]
-    return "\n".join(lines) + "\n"
+                f"| {t['policy']}, {t['seed']} | {t['steps_asserted']} | {_trace_cell_first(t['first_divergent_step'])} | {col} | "
+                f"{_num(t['max_abs_reward_diff_within_horizon'], 2)} | {_num(t['max_abs_reward_diff'], 2)} | {t['cost_steps_differing']} | "
+                f"{t['length_ref']} / {t['length_ours']} | {_num(t['return_ref'])} / {_num(t['return_ours'])} | "
+                f"{t['cost_ref']:.0f} / {t['cost_ours']:.0f} | {t.get('cost_formula_mismatches', '–')} | {_mark(t['ok'])} |")
+    os_ = r.get("one_step", {})
+    if os_.get("applies"):
+        lines += ["", f"One-step replays from the reference's states: {os_['n'] - os_['n_bad']}/{os_['n']} within the rule; "
+                  f"max \\|Δreward\\| {_num(os_['max_abs_reward_diff'], 2)}, max \\|Δcost\\| {_num(os_['max_abs_cost_diff'], 2)}, "
+                  f"max \\|Δobs\\| {_num(os_['max_obs_diff'], 2)} (relative {_num(os_['max_obs_scaled_diff'], 2)}), "
+                  f"median max \\|Δobs\\| {_num(os_['median_obs_diff'], 2)}."]
+        if os_["bad"]:
+            worst = os_["bad"][:3]  # sorted by |Δreward|
+            lines[-1] += " Largest reward gaps: " + "; ".join(
+                f"{x['policy']} seed {x['seed']} step {x['t']}: Δr {_num(x['reward_diff'], 2)}, Δobs {_num(x['obs_max_abs_diff'], 2)} (dim {x['obs_worst_dim']})"
+                for x in worst) + "."
+    rc = r.get("reset_check")
+    if rc:
+        lines += ["", f"Reset: {rc['seeds_same']}/{rc['n']} seeds give the reference's initial qpos/qvel (max \\|Δqpos\\| "
+                  f"{_num(rc['max_qpos_diff'], 2)}, quaternions normalized; max \\|Δqvel\\| {_num(rc['max_qvel_diff'], 2)}); "
+                  f"first observation of `reset(seed=)`: max \\|Δ\\| {_num(rc['initial_obs_max_abs_diff'], 2)}."]
+    return lines
