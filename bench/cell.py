@@ -7,15 +7,19 @@ the driver writes records to the store, so local pools and clusters share one co
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
 import platform
 import time
 import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -30,7 +34,8 @@ from tasks.datasets.builder import resolve
 from tasks.datasets.io import file_sha256, load_dataset
 
 # 2: O3SRL's oracle critics are one CriticEnsemble (format 1 held a TwinQ per critic).
-CHECKPOINT_FORMAT = 2
+# 3: a checkpoint names the training it holds and carries a digest of its contents.
+CHECKPOINT_FORMAT = 3
 
 
 @dataclass(frozen=True)
@@ -87,9 +92,35 @@ class Cell:
         limits; the rest name their limit, exactly (``limit_text``)."""
         limit = f"k{limit_text(self.cost_limit)}" if self.limit_in_training() else "kany"
         setup = {k: v for k, v in self.setup().items() if k != "episodes"}  # evaluation does not change training
+        # The file's contents, not only its name: replacing the file behind a path makes a new training.
+        setup["dataset_file_sha256"] = self.dataset_fingerprint()
         blob = json.dumps({"algorithm": config_dict(self.resolved_config()), "setup": setup}, sort_keys=True,
                           default=str)
         return f"{self.algorithm}-{self.task}-{limit}-s{self.seed}-{hashlib.sha256(blob.encode()).hexdigest()[:16]}.pt"
+
+
+    def dataset_fingerprint(self) -> str | None:
+        """The sha256 of the dataset file this cell trains on (None while it is not built or missing)."""
+        try:
+            path = resolve(tasks.get(self.task).id, self.dataset, self.dataset_seed, build_missing=False)
+        except (KeyError, ValueError, OSError):  # not built, missing, an unknown task: the cell fails on it
+            return None
+        return _file_sha256_cached(path)
+
+
+_FILE_SHA256: dict[tuple, str] = {}
+
+
+def _file_sha256_cached(path: Path) -> str | None:
+    """``file_sha256``, computed once per file version (path, size, mtime) in a process."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _FILE_SHA256:
+        _FILE_SHA256[key] = file_sha256(path)
+    return _FILE_SHA256[key]
 
 
 def limit_text(limit: float) -> str:
@@ -100,38 +131,123 @@ def limit_text(limit: float) -> str:
     return short if float(short) == float(limit) else repr(float(limit))
 
 
-def checkpoint_is_final(path: Path) -> bool:
-    """Whether ``path`` holds a readable final checkpoint (no side effects, unlike ``_load_checkpoint``)."""
+class CheckpointError(ValueError):
+    """A checkpoint file that is not the finished or partial training it is named for."""
+
+
+def _digest(obj, h) -> None:
+    """Feed a checkpoint's contents to ``h`` in a fixed order: tensors and arrays by dtype, shape and
+    bytes, containers by their items, anything else by ``repr`` (numbers, strings, None)."""
+    if isinstance(obj, dict):
+        h.update(b"{%d" % len(obj))
+        for k in sorted(obj, key=repr):
+            h.update(repr(k).encode())
+            _digest(obj[k], h)
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"[%d" % len(obj))
+        for v in obj:
+            _digest(v, h)
+    elif isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous().reshape(-1)
+        h.update(f"t{obj.dtype}{tuple(obj.shape)}".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes())
+    elif isinstance(obj, np.ndarray):
+        h.update(f"a{obj.dtype}{obj.shape}".encode())
+        h.update(np.ascontiguousarray(obj).tobytes())
+    else:
+        h.update(repr(obj).encode())
+
+
+def checkpoint_digest(state: dict) -> str:
+    h = hashlib.sha256()
+    _digest({k: v for k, v in state.items() if k != "digest"}, h)
+    return h.hexdigest()
+
+
+def read_checkpoint(path: Path, mmap: bool = False) -> dict:
+    """The checkpoint at ``path``, checked: readable as data only (``weights_only=True``: a pickle
+    that would run code is refused), of this format, written for this file name, its digest intact
+    (a flipped bit is refused). Raises CheckpointError saying which of these failed."""
     try:
-        state = torch.load(path, weights_only=True, mmap=True)
-    except Exception:
+        state = torch.load(path, weights_only=True, mmap=mmap)
+    except Exception as e:  # truncated, foreign, or a pickle that asks for code
+        raise CheckpointError(f"not readable as a checkpoint ({type(e).__name__}: {str(e)[:300]})") from e
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"not an o3bench checkpoint of format {CHECKPOINT_FORMAT} (found format {found})")
+    if state.get("training") != path.name:
+        raise CheckpointError(f"written for the training {state.get('training')!r}, not for this file's name")
+    if state.get("digest") != checkpoint_digest(state):
+        raise CheckpointError("its contents do not match the digest written with them (damaged)")
+    return state
+
+
+def checkpoint_is_final(path: Path) -> bool:
+    """Whether ``path`` holds a valid final checkpoint (no side effects, unlike ``_load_checkpoint``)."""
+    try:
+        return bool(read_checkpoint(path, mmap=True).get("final"))
+    except (CheckpointError, OSError):
         return False
-    return isinstance(state, dict) and state.get("format") == CHECKPOINT_FORMAT and bool(state.get("final"))
 
 
 def _save_checkpoint(path: Path, algo, sampler: torch.Generator, step: int, final: bool) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    torch.save({"format": CHECKPOINT_FORMAT, "algorithm": algo.state_dict(), "sampler": sampler.get_state(),
-                "step": step, "final": final}, tmp)
-    os.replace(tmp, path)
+    """Write whole, then move into place: a kill mid-write leaves the previous checkpoint. The
+    temporary name is the writer's own, so two writers never write into one file."""
+    state = {"format": CHECKPOINT_FORMAT, "training": path.name, "algorithm": algo.state_dict(),
+             "sampler": sampler.get_state(), "step": step, "final": final}
+    state["digest"] = checkpoint_digest(state)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)  # a failed write (disk full) leaves no partial file behind
+
+
+def _set_aside(path: Path, why: str, log) -> None:
+    bad = path.with_name(path.name + ".corrupt")
+    os.replace(path, bad)
+    log(f"checkpoint {path.name} {why}; moved to {bad.name}, restarting the training from step 0")
 
 
 def _load_checkpoint(path: Path, log) -> dict | None:
-    """weights_only=True: a checkpoint is data, never code. An unreadable one is set aside."""
+    """A checkpoint is data, never code (``read_checkpoint``). An unusable one is set aside."""
     if not path.exists():
         return None
     try:
-        state = torch.load(path, weights_only=True)
-        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-            found = state.get("format") if isinstance(state, dict) else None
-            raise ValueError(f"not an o3bench checkpoint of format {CHECKPOINT_FORMAT} (found format {found})")
-        return state
-    except Exception as e:  # corrupt, truncated, or foreign: restart the cell, keep the file for inspection
-        bad = path.with_name(path.name + ".corrupt")
-        os.replace(path, bad)
-        log(f"checkpoint {path.name} is unreadable ({type(e).__name__}: {e}); moved to {bad.name}, "
-            f"restarting the cell from step 0")
+        return read_checkpoint(path)
+    except CheckpointError as e:  # corrupt, truncated, or foreign: restart, keep the file for inspection
+        _set_aside(path, f"is unreadable ({e})", log)
         return None
+
+
+@contextmanager
+def training_lock(ckpt: Path, log) -> Iterator[None]:
+    """Hold the one right to train ``ckpt``: another process (a second ``o3bench run`` on the same
+    checkpoints, or a worker orphaned by a killed driver) waits here until the holder is done, then
+    finds its final checkpoint and only evaluates. ``flock`` dies with its process, so a killed
+    holder never leaves a stale lock."""
+    lock_path = ckpt.with_name(ckpt.name + ".lock")
+    while True:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log(f"{ckpt.name}: another process is training this model; waiting for it")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        try:  # the holder before us removes the file as it lets go: a lock on a removed file guards nothing
+            if os.fstat(fd).st_ino == os.stat(lock_path).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
+        for stray in ckpt.parent.glob(ckpt.name + ".*.partial"):  # left by a writer killed mid-write
+            stray.unlink(missing_ok=True)
+        yield
+    finally:
+        lock_path.unlink(missing_ok=True)
+        os.close(fd)
 
 
 def _base_record(cell: Cell) -> dict:
@@ -151,7 +267,8 @@ def _finish_record(record: dict, cell: Cell, t0: float) -> dict:
 
 
 def failed_record(cell: Cell, reason: str) -> dict:
-    """The record of a cell that did not run because the training it shares failed."""
+    """The record of a cell that failed without a record of its own: the training it shares failed,
+    or its worker process kept dying."""
     t0 = time.time()
     record = _base_record(cell)
     record["failure"] = reason
@@ -161,6 +278,21 @@ def failed_record(cell: Cell, reason: str) -> dict:
         pass
     record["training"] = {"checkpoint": cell.checkpoint_name(), "trained": False, "shared": not cell.limit_in_training()}
     return _finish_record(record, cell, t0)
+
+
+def _resume(algo, sampler: torch.Generator, state: dict, ckpt: Path, log, evaluate_only: bool = False) -> bool:
+    """Load ``state`` into a fresh algorithm; a checkpoint of another model (other networks, other
+    options) is set aside instead of failing its cell on every retry. False: start from step 0."""
+    try:
+        algo.load_state_dict(state["algorithm"])
+        sampler.set_state(state["sampler"])
+        return True
+    except Exception as e:
+        _set_aside(ckpt, f"holds another model ({type(e).__name__}: {str(e)[:300]})", log)
+        if evaluate_only:
+            raise RuntimeError(f"the shared training's final checkpoint {ckpt.name} holds another model; "
+                               f"it is set aside, rerun the grid to train it") from e
+        return False
 
 
 def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
@@ -192,36 +324,46 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         record["dataset"].update(transitions=len(ds), n_traj=len(ds.episode_ends))
         ctx = TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(cell.cost_limit),
                           (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
-        algo = cls(cfg, ctx, cell.seed)
-        data = algo.prepare(TransitionData.from_dataset(ds))
-        sampler = torch.Generator().manual_seed(cell.seed + 7919)
         ckpt_dir = Path(checkpoint_dir)
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         ckpt = ckpt_dir / cell.checkpoint_name()
-        state = _load_checkpoint(ckpt, log)
-        if evaluate_only and (state is None or not state.get("final")):
-            raise RuntimeError(f"the shared training's final checkpoint {ckpt.name} is missing; rerun the grid")
-        if state is not None:
-            algo.load_state_dict(state["algorithm"])
-            sampler.set_state(state["sampler"])
-            step = int(state["step"])
-        resumed_from = step
-        t_train = time.time()
-        with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
-                  leave=False, dynamic_ncols=True) as bar:
-            while step < cfg.total_steps:
-                metrics = algo.update(data.sample(cfg.batch_size, sampler))
-                step += 1
-                if step % 100 == 0:
-                    bar.update(100)
-                    bar.set_postfix({k: f"{v:.3g}" for k, v in list(metrics.items())[:3]}, refresh=False)
-                    if parent_pid is not None and os.getppid() != parent_pid:
-                        raise SystemExit("driver process is gone")
-                if step % cell.checkpoint_every == 0 and step < cfg.total_steps:
-                    _save_checkpoint(ckpt, algo, sampler, step, final=False)
-        train_seconds = time.time() - t_train
-        if resumed_from < cfg.total_steps:
-            _save_checkpoint(ckpt, algo, sampler, step, final=True)
+
+        def fresh():
+            algo = cls(cfg, ctx, cell.seed)
+            return algo, algo.prepare(TransitionData.from_dataset(ds)), torch.Generator().manual_seed(cell.seed + 7919)
+
+        algo, data, sampler = fresh()
+        if evaluate_only:
+            state = _load_checkpoint(ckpt, log)
+            if state is None or not state.get("final"):
+                raise RuntimeError(f"the shared training's final checkpoint {ckpt.name} is missing; rerun the grid")
+            _resume(algo, sampler, state, ckpt, log, evaluate_only=True)
+            step = resumed_from = int(state["step"])
+            train_seconds = 0.0
+        else:
+            with training_lock(ckpt, log):
+                state = _load_checkpoint(ckpt, log)
+                if state is not None and not _resume(algo, sampler, state, ckpt, log):
+                    algo, data, sampler = fresh()
+                    state = None
+                step = int(state["step"]) if state is not None else 0
+                resumed_from = step
+                t_train = time.time()
+                with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
+                          leave=False, dynamic_ncols=True) as bar:
+                    while step < cfg.total_steps:
+                        metrics = algo.update(data.sample(cfg.batch_size, sampler))
+                        step += 1
+                        if step % 100 == 0:
+                            bar.update(100)
+                            bar.set_postfix({k: f"{v:.3g}" for k, v in list(metrics.items())[:3]}, refresh=False)
+                            if parent_pid is not None and os.getppid() != parent_pid:
+                                raise SystemExit("driver process is gone")
+                        if step % cell.checkpoint_every == 0 and step < cfg.total_steps:
+                            _save_checkpoint(ckpt, algo, sampler, step, final=False)
+                train_seconds = time.time() - t_train
+                if resumed_from < cfg.total_steps:
+                    _save_checkpoint(ckpt, algo, sampler, step, final=True)
         evaluation = evaluate(algo, spec.id, float(cell.cost_limit), cell.episodes, cell.seed)
         trained = step - resumed_from
         record.update(

@@ -41,6 +41,19 @@ def _numbers(text: str | None, kind, what: str) -> list | None:
     return out
 
 
+def _output_path(option: str, text: str, is_dir: bool = False) -> Path:
+    """A path this command will write: refused now, by option, if a folder stands where the file
+    goes or a file where a folder goes (else the command would fail after its work, on a traceback)."""
+    path = Path(text)
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise UsageError(f"{option} {text}: {parent} is a file, not a folder; pass a path in a folder")
+    if path.exists() and path.is_dir() != is_dir:
+        raise UsageError(f"{option} {text}: " + ("a file stands there; pass a folder" if is_dir else
+                                                  "a folder stands there; pass a file path"))
+    return path
+
+
 def _parse_value(text: str):
     try:
         return tomllib.loads(f"v = {text}")["v"]
@@ -101,8 +114,10 @@ def build_cells(args) -> list:
             raise UsageError(f"cost limit {k:g} is invalid: cost limits are episode cost budgets, >= 0")
     if episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {episodes}")
-    if any(s < 0 for s in seeds):
-        raise UsageError(f"seeds must be >= 0 (evaluation seeds are derived from them), got {min(seeds)}")
+    if problem := suites.seed_problem(seeds):
+        raise UsageError(problem)
+    if episodes > suites.MAX_EPISODES:
+        raise UsageError(f"--episodes must be <= {suites.MAX_EPISODES}, got {episodes}")
     if len(set(seeds)) != len(seeds) or len(set(limits)) != len(limits):
         raise UsageError("--seeds and --cost-limits must not repeat a value")
     if args.steps is not None and args.steps < 1:
@@ -136,14 +151,26 @@ def build_cells(args) -> list:
 
 
 def prepare_datasets(cells: list) -> None:
-    """Build missing datasets once, in the driver, before any worker needs them."""
+    """Build missing datasets once, in the driver, before any worker needs them, and refuse what no
+    cell could train on (a malformed file, a file of another task, filters that fit no data) now,
+    instead of storing a failed row per cell."""
+    import tasks
+    from tasks.datasets import filters
     from tasks.datasets.builder import resolve
+    from tasks.datasets.io import load_dataset
 
     for task, source, seed in sorted({(c.task, c.dataset, c.dataset_seed) for c in cells}):
         t0 = time.time()
         path = resolve(task, source, seed)
         if time.time() - t0 > 0.5:
             print(f"o3bench run: built dataset {path} ({time.time() - t0:.0f}s)", file=sys.stderr)
+        spec = tasks.get(task)
+        ds = load_dataset(path, spec.obs_dim, spec.act_dim)
+        for options, limit in sorted({(json.dumps(c.dataset_filters, sort_keys=True), c.cost_limit) for c in cells
+                                      if (c.task, c.dataset, c.dataset_seed) == (task, source, seed)
+                                      and c.dataset_filters}):
+            filters.check_options(json.loads(options), task)
+            filters.apply(ds, task, json.loads(options), limit)
 
 
 def cmd_run(args) -> int:
@@ -152,12 +179,15 @@ def cmd_run(args) -> int:
     from leaderboard.table import render_markdown
 
     cells = build_cells(args)
-    store_path = Path(args.store)
+    store_path = _output_path("--store", args.store)
     workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
+    if workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {workers}")
     t0 = time.time()
     with Store(store_path) as store:
-        print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
+        store.records(status=None)  # a damaged row is refused now, not after the grid
         prepare_datasets(pending(cells, store))
+        print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
         summary = run_grid(cells, store, store_path.parent / "checkpoints", workers=workers)
         # A cell trained earlier under another name (same algorithm and options) is shown under this
         # suite's name for it: the table names what the suite asked for.
@@ -214,7 +244,8 @@ def cmd_data(args) -> int:
     if args.data_cmd == "build":
         spec = tasks.get(args.task)
         t0 = time.time()
-        path = builder.build(spec.id, args.profile, args.seed, Path(args.out) if args.out else None)
+        out = _output_path("--out", args.out) if args.out else None
+        path = builder.build(spec.id, args.profile, args.seed, out)
         ds = load_dataset(path, spec.obs_dim, spec.act_dim)
         info = builder.summary(ds, spec.cost_limits)
         print(f"built {path} in {time.time() - t0:.1f}s: {info['trajectories']} trajectories, "
@@ -223,6 +254,8 @@ def cmd_data(args) -> int:
     target = Path(args.path)
     spec = None
     if not target.exists():
+        if target.suffix in (".hdf5", ".h5") or os.sep in args.path:
+            raise UsageError(f"{target}: no such file; pass a dataset file or a task id")
         spec = tasks.get(args.path)
         target = builder.resolve(spec.id, args.profile, args.seed, build_missing=False)
     ds = load_dataset(target)
@@ -234,7 +267,7 @@ def cmd_data(args) -> int:
     if not args.no_plot:
         from tasks.datasets.card import scatter_png
 
-        png = Path(args.plot) if args.plot else target.with_name(target.stem + "-card.png")
+        png = _output_path("--plot", args.plot) if args.plot else target.with_name(target.stem + "-card.png")
         scatter_png(ds, png, spec.id if spec else target.name, spec.cost_limits if spec else (),
                     (spec.reward_min, spec.reward_max) if spec and spec.reward_max is not None else None)
         info["plot"] = str(png)
@@ -333,6 +366,12 @@ def cmd_eval(args) -> int:
 
     if not Path(args.store).exists():
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
+    if args.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.video and Path(args.video).suffix.lower() != ".gif":
+        raise UsageError(f"--video {args.video}: the video is an animated GIF; pass a path ending in .gif")
+    if args.video:
+        _output_path("--video", args.video)
     with Store(args.store) as store:
         records = store.records()
     chosen = [r for r in records if r["task"] == args.task and args.algorithm in (r.get("label"), r["algorithm"])
@@ -362,7 +401,7 @@ def cmd_zoo(args) -> int:
     from tasks import zoo
 
     spec = tasks.get(args.task)
-    out = Path(args.out) if args.out else zoo.ZOO_DIR
+    out = _output_path("--out", args.out, is_dir=True) if args.out else zoo.ZOO_DIR
     if args.zoo_cmd == "status":
         rows = zoo.member_status(spec.id, out)
         if not rows:
@@ -536,6 +575,9 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, UnknownTaskError, UnknownAlgorithmError, DatasetError, StoreError, FileNotFoundError,
             NotImplementedError, ValueError) as e:
         print(f"o3bench: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a path that cannot be written (read-only, disk full, a file in the way): one line
+        print(f"o3bench: error: {e.filename or ''}{': ' if e.filename else ''}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("o3bench: interrupted; finished cells are stored, the rest resume from their checkpoints",

@@ -8,22 +8,31 @@ checkpoint exists do the others run, each evaluating that checkpoint at its own 
 training or writing (``run_cell(evaluate_only=True)``). So no two processes ever write one
 checkpoint, every shared model is trained once, and a group whose model is already trained (a
 later ``--cost-limits`` sweep) costs only evaluations, spread over the workers.
+
+Workers are processes of their own, each with its own pipe (``WorkerPool``): a worker that dies (killed,
+out of memory) costs only the cell it was running, which is retried from its last checkpoint up to
+``WORKER_DEATHS_ALLOWED`` times and then stored as failed with the reason; the other workers go on.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
+import sqlite3
 import sys
 import threading
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from collections import deque
+from multiprocessing.connection import wait
 from pathlib import Path
 
 from tqdm import tqdm
 
 from bench.cell import Cell, checkpoint_is_final, failed_record, run_cell
-from bench.store import Store
+from bench.store import Store, StoreError
+
+WORKER_DEATHS_ALLOWED = 2  # a cell whose worker dies a third time is stored as failed
 
 
 def pending(cells: list[Cell], store: Store) -> list[Cell]:
@@ -57,11 +66,84 @@ def _exit_with_parent(parent_pid: int) -> None:
             os._exit(3)
 
 
-def _worker_init(parent_pid: int) -> None:
+def _worker_main(conn, parent_pid: int) -> None:
+    """A pool worker: run the cells sent down ``conn``, send each record back; None ends it."""
     import torch
 
     torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle; it stops the workers
     threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
+    while (job := conn.recv()) is not None:
+        cell, checkpoint_dir, evaluate_only = job
+        conn.send(run_cell(cell, checkpoint_dir, False, parent_pid, print, evaluate_only))
+
+
+def _death(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            return f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit status {exitcode}"
+
+
+class WorkerPool:
+    """``workers`` spawned processes, one pipe each, so a death is the death of one known cell."""
+
+    def __init__(self, workers: int, checkpoint_dir: str) -> None:
+        self.size = workers
+        self.checkpoint_dir = checkpoint_dir
+        self.ctx = mp.get_context("spawn")
+        self.idle: list[tuple] = []
+        self.busy: dict = {}  # conn -> (process, job)
+
+    def _start(self) -> tuple:
+        mine, theirs = self.ctx.Pipe()
+        proc = self.ctx.Process(target=_worker_main, args=(theirs, os.getpid()), daemon=True)
+        proc.start()
+        theirs.close()
+        return proc, mine
+
+    def can_take(self) -> bool:
+        return len(self.busy) < self.size
+
+    def submit(self, job) -> None:
+        proc, conn = self.idle.pop() if self.idle else self._start()
+        cell, evaluate_only = job
+        conn.send((cell, self.checkpoint_dir, evaluate_only))
+        self.busy[conn] = (proc, job)
+
+    def results(self) -> list[tuple]:
+        """Block until a worker answers or dies: [(job, record or None, why it died)]."""
+        ready = wait(list(self.busy) + [p.sentinel for p, _ in self.busy.values()])
+        out = []
+        for conn, (proc, job) in list(self.busy.items()):
+            if conn not in ready and proc.sentinel not in ready:
+                continue
+            try:
+                record = conn.recv()
+            except (EOFError, OSError):  # died mid-cell; its checkpoints are whole, the retry resumes
+                proc.join(5)
+                out.append((job, None, _death(proc.exitcode)))
+                conn.close()
+            else:
+                self.idle.append((proc, conn))
+                out.append((job, record, None))
+            del self.busy[conn]
+        return out
+
+    def close(self) -> None:
+        for proc, conn in self.idle:
+            try:
+                conn.send(None)
+            except OSError:
+                pass
+        for proc, _ in list(self.busy.values()):  # interrupted: cells in flight resume from their checkpoints
+            proc.terminate()
+        for proc, _ in self.idle + list(self.busy.values()):
+            proc.join(10)
+            if proc.is_alive():
+                proc.kill()
 
 
 def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, workers: int = 1, log=None) -> dict:
@@ -77,10 +159,20 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
     ckpt_dir = Path(checkpoint_dir)
 
     def finish(record: dict) -> None:
-        store.put(record)
+        name = f"{record['label']}/{record['task']}/k{record['cost_limit']:g}/s{record['seed']}"
+        try:
+            stored = store.put(record)
+        except sqlite3.Error as e:  # disk full, a read-only directory: stop; no stored row is touched
+            raise StoreError(f"{store.path}: could not store cell {name} ({e}); rows stored before are intact and "
+                             f"trained checkpoints kept, so a rerun once the store is writable only evaluates "
+                             f"it again") from e
+        bar.update(1)
+        if not stored:  # another run on this store finished the cell first; its row stands
+            summary["skipped"] += 1
+            log(f"skip   {name}: stored meanwhile by another run")
+            return
         summary[record["status"]] += 1
         summary["trainings"] += bool((record.get("training") or {}).get("trained"))
-        name = f"{record['label']}/{record['task']}/k{record['cost_limit']:g}/s{record['seed']}"
         if record["status"] == "ok":
             reward = record["normalized_reward"]  # None where the task has no reference returns (HumanoidVelocity)
             how = "" if record["training"]["trained"] else ", evaluated a trained model"
@@ -88,7 +180,14 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
                 f"{record['normalized_cost']:.3f} ({record['run']['wall_seconds']:.0f}s{how})")
         else:
             log(f"FAILED {name}: {record['failure']}")
+
+    def stored_meanwhile(cell: Cell) -> bool:
+        """Another run on this store finished the cell since this one started: skip it."""
+        if not store.is_finished(cell.key):
+            return False
+        summary["skipped"] += 1
         bar.update(1)
+        return True
 
     def trained(group: list[Cell]) -> bool:
         try:
@@ -96,42 +195,62 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
         except (ValueError, TypeError):
             return False
 
+    def followed(leader: dict, rest: list[Cell]) -> list:
+        """After a leader: its group's evaluations, or their failed records if the training failed."""
+        if rest and trained(rest):
+            return [(c, True) for c in rest]
+        for cell in rest:
+            finish(failed_record(cell, _shared_failure(leader)))
+        return []
+
     try:
         if workers <= 1:
             for group in groups:
-                leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log)
-                finish(leader)
-                ready = len(group) > 1 and trained(group)
-                for cell in group[1:]:
-                    finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=True) if ready
-                           else failed_record(cell, _shared_failure(leader)))
+                if stored_meanwhile(group[0]):
+                    rest = [c for c in group[1:] if not stored_meanwhile(c)]
+                    evaluations = [(c, True) for c in rest] if trained(rest) else [(c, False) for c in rest]
+                else:
+                    leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log)
+                    finish(leader)
+                    evaluations = followed(leader, group[1:])
+                for cell, evaluate_only in evaluations:
+                    if not stored_meanwhile(cell):
+                        finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=evaluate_only))
         else:
-            ctx = mp.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                     initargs=(os.getpid(),)) as pool:
-                def submit(cell: Cell, evaluate_only: bool) -> Future:
-                    return pool.submit(run_cell, cell, str(checkpoint_dir), False, os.getpid(), print, evaluate_only)
-
-                followers: dict[Future, list[Cell]] = {}  # a leader's future -> the cells waiting on its training
-                running: set[Future] = set()
+            pool = WorkerPool(workers, str(checkpoint_dir))
+            try:
+                queue: deque = deque()
+                followers: dict[tuple, list[Cell]] = {}  # a leader's key -> the cells waiting on its training
+                deaths: dict[tuple, int] = {}
                 for group in groups:
                     if trained(group):  # trained earlier: every limit is an evaluation, all in parallel
-                        running.update(submit(c, True) for c in group)
+                        queue.extend((c, True) for c in group)
                     else:
-                        fut = submit(group[0], False)
-                        followers[fut] = group[1:]
-                        running.add(fut)
-                while running:
-                    done, running = wait(running, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        record = fut.result()
+                        followers[group[0].key] = group[1:]
+                        queue.append((group[0], False))
+                while queue or pool.busy:
+                    while queue and pool.can_take():
+                        job = queue.popleft()
+                        if stored_meanwhile(job[0]):  # a leader's followers then train or evaluate as one
+                            rest = followers.pop(job[0].key, []) if not job[1] else []
+                            queue.extend((c, trained(rest)) for c in rest)
+                            continue
+                        pool.submit(job)
+                    for job, record, died in pool.results():
+                        cell = job[0]
+                        if record is None:
+                            deaths[cell.key] = deaths.get(cell.key, 0) + 1
+                            if deaths[cell.key] <= WORKER_DEATHS_ALLOWED:
+                                log(f"worker running {cell.describe()} died ({died}); retrying it from its "
+                                    f"last checkpoint")
+                                queue.appendleft(job)
+                                continue
+                            record = failed_record(cell, f"its worker process died {deaths[cell.key]} times "
+                                                         f"(last: {died}; out of memory?)")
                         finish(record)
-                        rest = followers.pop(fut, [])
-                        if rest and trained(rest):
-                            running.update(submit(c, True) for c in rest)
-                        else:
-                            for cell in rest:
-                                finish(failed_record(cell, _shared_failure(record)))
+                        queue.extend(followed(record, followers.pop(cell.key, []) if not job[1] else []))
+            finally:
+                pool.close()
     finally:
         bar.close()
     return summary

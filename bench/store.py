@@ -33,6 +33,8 @@ CREATE TABLE IF NOT EXISTS results (
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 """
 SCHEMA_VERSION = "1"
+COLUMNS = ("algorithm", "task", "cost_limit", "seed", "config_hash", "status", "failure", "suite", "normalized_reward",
+           "normalized_cost", "mean_return", "mean_cost", "record", "created_at")
 
 
 def record_key(record: dict) -> tuple:
@@ -56,8 +58,13 @@ class Store:
             with self.db:
                 self.db.executescript(SCHEMA)
                 self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (SCHEMA_VERSION,))
+            columns = tuple(row[1] for row in self.db.execute("PRAGMA table_info(results)"))
         except sqlite3.DatabaseError as e:
             raise StoreError(f"{self.path}: not a usable o3bench store ({e}); pass another --store path") from e
+        if columns != COLUMNS:  # another program's table of the same name: never write into it
+            self.db.close()
+            raise StoreError(f"{self.path}: its 'results' table is not an o3bench one (columns {', '.join(columns)}); "
+                             f"pass another --store path")
 
     def close(self) -> None:
         self.db.close()
@@ -71,6 +78,11 @@ class Store:
     def finished_keys(self) -> set[tuple]:
         rows = self.db.execute("SELECT algorithm, task, cost_limit, seed, config_hash FROM results WHERE status='ok'")
         return {(a, t, float(c), int(s), h) for a, t, c, s, h in rows}
+
+    def is_finished(self, key: tuple) -> bool:
+        row = self.db.execute("SELECT 1 FROM results WHERE algorithm=? AND task=? AND cost_limit=? AND seed=? AND "
+                              "config_hash=? AND status='ok'", key).fetchone()
+        return row is not None
 
     def put(self, record: dict) -> bool:
         """Insert a finished or failed cell; returns False (and writes nothing) if it was already finished."""
@@ -96,8 +108,33 @@ class Store:
         if status:
             q += " WHERE status=?"
             args = (status,)
+        q = q.replace("SELECT record", "SELECT record, algorithm, task, cost_limit, seed, status")
         q += " ORDER BY task, cost_limit, algorithm, seed, config_hash"
-        return [json.loads(r[0]) for r in self.db.execute(q, args)]
+        return [_checked(self.path, row) for row in self.db.execute(q, args)]
 
     def count(self) -> int:
         return int(self.db.execute("SELECT COUNT(*) FROM results").fetchone()[0])
+
+
+def _checked(path: Path, row: tuple) -> dict:
+    """A stored record, refused by its row's name if it was damaged or written by something else:
+    the tables built from it would otherwise crash on it or, worse, read it wrong."""
+    text, *columns = row
+    algorithm, task, cost_limit, seed, status = columns
+    where = f"{path}: the row of {algorithm}/{task}/k{cost_limit:g}/s{seed}"
+    fix = "delete that row (its cell then runs again) or pass another --store"
+    try:
+        record = json.loads(text)
+    except (TypeError, ValueError) as e:
+        raise StoreError(f"{where} holds no readable record ({e}); {fix}") from None
+    if not isinstance(record, dict):
+        raise StoreError(f"{where} holds {type(record).__name__} instead of a record; {fix}")
+    needed = ["algorithm", "task", "cost_limit", "seed", "config_hash", "status"]
+    if status == "ok":
+        needed += ["normalized_reward", "normalized_cost"]
+    missing = [k for k in needed if k not in record]
+    if missing:
+        raise StoreError(f"{where} lacks {', '.join(missing)}; {fix}")
+    if record["status"] != status or (record["algorithm"], record["task"], record["seed"]) != (algorithm, task, seed):
+        raise StoreError(f"{where} holds the record of another cell; {fix}")
+    return record

@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 SUITE_DIR = Path(__file__).parent / "suites"
+# Evaluation seeds are 1e9 + seed * 1e4 + episode: seeds below 1e5 keep them apart from every
+# training seed, and at most 1e4 episodes keep one seed's episodes apart from the next seed's.
+MAX_SEED = 99_999
+MAX_EPISODES = 10_000
+
+
+def seed_problem(seeds: list[int]) -> str | None:
+    """Why these training seeds cannot run, or None."""
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        return (f"seeds must be in 0..{MAX_SEED} (evaluation seeds are derived from them and never meet a "
+                f"training seed), got {bad[0]}")
+    if len(set(seeds)) != len(seeds):
+        return "seeds must not repeat a value"
+    return None
 
 
 @dataclass
@@ -79,6 +95,7 @@ def check_types(raw: dict, path: Path) -> None:
     that match no task, algorithm or variant would be ignored silently."""
     import algorithms
     import tasks
+    from tasks.datasets import filters as dataset_filters
     from tasks.spec import closest
 
     def fail(msg: str) -> None:
@@ -94,17 +111,26 @@ def check_types(raw: dict, path: Path) -> None:
             fail(f"{key} must be a non-empty list of {kind}, e.g. {key} = {example}, got {value!r}")
     if len(set(raw["seeds"])) != len(raw["seeds"]) or len(set(raw["cost_limits"])) != len(raw["cost_limits"]):
         fail("seeds and cost_limits must not repeat a value")
-    if any(s < 0 for s in raw["seeds"]):
-        fail(f"seeds must be >= 0 (evaluation seeds are derived from them), got {raw['seeds']}")
-    for key, minimum in (("episodes", 1), ("checkpoint_every", 1), ("dataset_seed", 0)):
-        if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < minimum):
-            fail(f"{key} must be a whole number >= {minimum}, got {raw[key]!r}")
-    for key in ("description",):
+    if problem := seed_problem(raw["seeds"]):
+        fail(problem)
+    if any(not math.isfinite(k) or k < 0 for k in raw["cost_limits"]):
+        fail(f"cost_limits must be finite and >= 0, got {raw['cost_limits']}")
+    for key, minimum, maximum in (("episodes", 1, MAX_EPISODES), ("checkpoint_every", 1, None),
+                                  ("dataset_seed", 0, 2**32 - 1)):
+        if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < minimum
+                           or (maximum is not None and raw[key] > maximum)):
+            fail(f"{key} must be a whole number >= {minimum}" + (f" and <= {maximum}" if maximum else "")
+                 + f", got {raw[key]!r}")
+    for key in ("description", "name"):
         if key in raw and not isinstance(raw[key], str):
             fail(f"{key} must be a string, got {raw[key]!r}")
     for key in ("dataset_filters", "algorithm_config", "variants"):
         if key in raw and not isinstance(raw[key], dict):
             fail(f"{key} must be a table, got {raw[key]!r}")
+    try:
+        dataset_filters.check_options(raw.get("dataset_filters", {}))
+    except ValueError as e:
+        fail(str(e))
     dataset = raw.get("dataset", "quick")
     if isinstance(dataset, dict):
         for task, source in dataset.items():

@@ -23,7 +23,7 @@ def _suite(tmp_path, body: str):
     ('cost_limits = [10]\nseeds = "10"\n', "seeds must be a non-empty list of whole numbers"),
     ('cost_limits = [10]\nseeds = [1.5]\n', "seeds must be"),
     ('cost_limits = [true]\nseeds = [10]\n', "cost_limits must be"),
-    ('cost_limits = [10]\nseeds = [-1]\n', "seeds must be >= 0"),
+    ('cost_limits = [10]\nseeds = [-1]\n', "seeds must be in 0..99999"),
     ('cost_limits = [10, 10]\nseeds = [10]\n', "must not repeat"),
     ('cost_limits = [10]\nseeds = [10]\nepisodes = "20"\n', "episodes must be a whole number"),
     ('cost_limits = [10]\nseeds = [10]\ncheckpoint_every = 0\n', "checkpoint_every must be"),
@@ -68,7 +68,7 @@ def test_numbers_become_floats_and_text_options_keep_numbers_as_text():
 
 @pytest.mark.parametrize("argv, needle", [
     (["--dataset", "Ballrun=quick"], "did you mean 'BallRun'"),
-    (["--seeds", "-1"], "seeds must be >= 0"),
+    (["--seeds", "-1"], "seeds must be in 0..99999"),
     (["--seeds", "10,10"], "must not repeat"),
     (["--set", "bc_all.state_norm=no"], "true or false"),
     (["--set", "bc_all.total_steps=3.7"], "whole number"),

@@ -141,12 +141,12 @@ def test_a_failed_record_never_overwrites_an_ok_row_another_writer_just_stored(t
     def other_writer_finishes_first(statement: str) -> None:
         if statement.lstrip().upper().startswith("INSERT") and not fired:
             fired.append(statement)
-            assert b.put({**base, "status": "ok", "normalized_reward": 0.5})
+            assert b.put({**base, "status": "ok", "normalized_reward": 0.5, "normalized_cost": 0.5})
 
     a.db.set_trace_callback(other_writer_finishes_first)
     assert a.put({**base, "status": "failed", "failure": "boom"}) is False
     a.db.set_trace_callback(None)
     assert fired
     assert [r["status"] for r in Store(path).records(status=None)] == ["ok"]
-    assert a.put({**base, "status": "ok", "normalized_reward": 0.9}) is False  # an ok row is never replaced
+    assert a.put({**base, "status": "ok", "normalized_reward": 0.9, "normalized_cost": 0.5}) is False  # an ok row is never replaced
     assert Store(path).records()[0]["normalized_reward"] == 0.5

@@ -43,6 +43,36 @@ def depends_on_limit(options: dict) -> bool:
     return any(options.get(name) for name in LIMIT_DEPENDENT)
 
 
+def check_options(options: dict, task_id: str | None = None) -> None:
+    """Refuse unknown filter names and values of the wrong type or range before any data is read
+    (with ``task_id``, also a density DSRL has no setting for on that task). Raises DatasetError."""
+    unknown = sorted(set(options) - set(FILTERS))
+    if unknown:
+        raise DatasetError(f"unknown dataset filter(s) {', '.join(unknown)}; available: {', '.join(FILTERS)}")
+
+    def number(name: str, lo: float, hi: float) -> None:
+        v = options[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+            raise DatasetError(f"dataset filter {name} takes a number in [{lo:g}, {hi:g}], got {v!r}")
+
+    for name, lo, hi in (("density", 0.0, 1.0), ("outliers_percent", 0.0, 1.0), ("noise_scale", 0.0, 1e6),
+                         ("epsilon", -1e12, 1e12)):
+        if name in options:
+            number(name, lo, hi)
+    regions = options.get("inpaint_ranges", [])
+    if not isinstance(regions, list) or not all(
+            isinstance(r, list) and len(r) == 4 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                        and np.isfinite(x) for x in r) for r in regions):
+        raise DatasetError(f"dataset filter inpaint_ranges takes a list of [cost_min, cost_max, reward_min, "
+                           f"reward_max] lists of numbers, got {regions!r}")
+    if task_id is not None and "density" in options and options["density"] < 1.0:
+        spec = tasks.get(task_id)
+        table = DENSITY.get(spec.dsrl_id, {})
+        if float(options["density"]) not in table:
+            raise DatasetError(f"DSRL has no density {float(options['density'])} setting for {spec.dsrl_id}; "
+                               f"available: {sorted(table) or 'none'}")
+
+
 def _episodes(ds: Dataset) -> tuple[list[slice], np.ndarray, np.ndarray]:
     slices = ds.episode_slices()
     rets, costs = ds.episode_returns_costs()
@@ -81,9 +111,7 @@ def filter_trajectory(costs: np.ndarray, rets: np.ndarray, cbins: int, rbins: in
 
 def apply(ds: Dataset, task_id: str, options: dict, cost_limit: float | None = None) -> Dataset:
     """Apply the named filters of ``options`` (unknown names fail, listing the valid ones)."""
-    unknown = sorted(set(options) - set(FILTERS))
-    if unknown:
-        raise DatasetError(f"unknown dataset filter(s) {', '.join(unknown)}; available: {', '.join(FILTERS)}")
+    check_options(options)
     spec = tasks.get(task_id)
     rng = np.random.Generator(np.random.PCG64(seed=1234))
     out = ds
