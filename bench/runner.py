@@ -108,8 +108,18 @@ class WorkerPool:
         return len(self.busy) < self.size
 
     def submit(self, job) -> None:
-        proc, conn = self.idle.pop() if self.idle else self._start()
         cell, evaluate_only = job
+        while self.idle:
+            proc, conn = self.idle.pop()
+            try:  # a worker may have died while idle (killed): then it takes nothing
+                conn.send((cell, self.checkpoint_dir, evaluate_only))
+            except OSError:
+                conn.close()
+                proc.join(5)
+                continue
+            self.busy[conn] = (proc, job)
+            return
+        proc, conn = self._start()
         conn.send((cell, self.checkpoint_dir, evaluate_only))
         self.busy[conn] = (proc, job)
 
@@ -162,7 +172,7 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
         name = f"{record['label']}/{record['task']}/k{record['cost_limit']:g}/s{record['seed']}"
         try:
             stored = store.put(record)
-        except sqlite3.Error as e:  # disk full, a read-only directory: stop; no stored row is touched
+        except (sqlite3.Error, OverflowError) as e:  # disk full, read-only, a value SQLite cannot hold: stop
             raise StoreError(f"{store.path}: could not store cell {name} ({e}); rows stored before are intact and "
                              f"trained checkpoints kept, so a rerun once the store is writable only evaluates "
                              f"it again") from e
@@ -208,7 +218,7 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
             for group in groups:
                 if stored_meanwhile(group[0]):
                     rest = [c for c in group[1:] if not stored_meanwhile(c)]
-                    evaluations = [(c, True) for c in rest] if trained(rest) else [(c, False) for c in rest]
+                    evaluations = [(c, bool(rest) and trained(rest)) for c in rest]
                 else:
                     leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log)
                     finish(leader)
