@@ -44,6 +44,7 @@ nav:
   - Results and tables: leaderboard.md
   - Adding an algorithm: adding-an-algorithm.md
   - Testing: testing.md
+  - Reliability: reliability.md
   - Performance: performance.md
   - Layout: architecture.md
   - API reference: api.md
