@@ -139,6 +139,8 @@ def _cases(tmp_path, data: dict) -> dict:
     bad_filter = tmp_path / "bad-filter.toml"
     bad_filter.write_text('tasks = ["BallRun"]\nalgorithms = ["bc_all"]\ncost_limits = [10]\nseeds = [1]\n'
                           'dataset_filters = {densityy = 0.5}\n')
+    wrong_type = tmp_path / "wrong-type.toml"
+    wrong_type.write_text(bad_filter.read_text().replace("densityy = 0.5", 'density = "half"'))
     huge = _huge(tmp_path, data["BallRun"])
     run = ["run", "--tasks", "BallRun", "--algorithms", "bc_all", "--cost-limits", "10", "--seeds", "1",
            "--episodes", "1", "--set", "total_steps=5", "--dataset", data["BallRun"], "--workers", "1"]
@@ -151,6 +153,8 @@ def _cases(tmp_path, data: dict) -> dict:
         "dataset that is no HDF5 file": (run + ["--dataset", str(afile)], "not a readable HDF5 file"),
         "unknown filter": (["run", "--suite", str(bad_filter), "--episodes", "1", "--dataset", data["BallRun"]],
                            "unknown dataset filter(s) densityy"),
+        "filter of the wrong type": (["run", "--suite", str(wrong_type), "--episodes", "1", "--dataset",
+                                      data["BallRun"]], "dataset filter density takes a number in [0, 1]"),
         "build into a folder": (["data", "build", "BallRun", "--out", str(tmp_path / "adir")], "a folder stands there"),
         "info on a missing file": (["data", "info", str(tmp_path / "missing.hdf5")], "no such file"),
         "info on a huge shape": (["data", "info", str(huge), "--no-plot"], "chunks were written"),
@@ -165,7 +169,8 @@ def _cases(tmp_path, data: dict) -> dict:
 
 
 CASES = ["workers 0", "seed beyond the evaluation range", "store under a file", "dataset of another task",
-         "dataset declaring a huge shape", "dataset that is no HDF5 file", "unknown filter", "build into a folder",
+         "dataset declaring a huge shape", "dataset that is no HDF5 file", "unknown filter", "filter of the wrong type",
+         "build into a folder",
          "info on a missing file", "info on a huge shape", "eval of 0 episodes", "eval video of 0 episodes",
          "eval video into a folder", "zoo into a file"]
 
