@@ -72,8 +72,8 @@ def _kill_when_training(ckpt_dir: Path, cell: Cell, times: int, deadline: float,
 def _run_with_kills(tmp_path, cells, victim, times) -> tuple[dict, dict, list]:
     ckpt = tmp_path / "ck"
     killed: list = []
-    killer = threading.Thread(target=_kill_when_training, args=(ckpt, victim, times, time.time() + 150, killed),
-                              daemon=True)
+    killer = threading.Thread(target=_kill_when_training, daemon=True,
+                              args=(ckpt, victim, times, time.time() + TEST_SECONDS, killed))
     killer.start()
     messages: list = []
     with Store(tmp_path / "s.sqlite") as store:
