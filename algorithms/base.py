@@ -12,7 +12,7 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import torch
@@ -166,6 +166,28 @@ class Algorithm:
 
     def act(self, obs: np.ndarray, budget: BudgetState | None = None) -> np.ndarray:
         raise NotImplementedError
+
+    # -- batched evaluation: several episodes stepped together, one policy call per step --
+
+    def begin_episodes(self, episode_seeds: Sequence[int]) -> None:
+        """Called by the batched evaluator before a batch of episodes: row i of the following
+        ``act_batch`` calls plays the episode seeded ``episode_seeds[i]``. A policy that draws noise
+        per episode keeps one generator per row, seeded as ``begin_episode`` seeds its one, so an
+        episode's actions do not depend on which episodes share its batch."""
+
+    def act_batch(self, obs: np.ndarray, budgets: Sequence[BudgetState],
+                  rows: Sequence[int] | None = None) -> np.ndarray:
+        """(N, obs_dim) states -> (N, act_dim) actions, one per running episode. ``rows[j]``: which
+        of the episodes begun by ``begin_episodes`` row j of ``obs`` is (None: all, in order); rows
+        leave as their episodes end. The default asks ``act`` row by row (plugins keep working)."""
+        return np.stack([np.asarray(self.act(o, b), dtype=np.float32) for o, b in zip(obs, budgets)])
+
+    @classmethod
+    def evaluates_in_batches(cls) -> bool:
+        """Whether the evaluator may step several episodes at once. A class that keeps per-episode
+        state (it overrides ``begin_episode``) but not per row (``begin_episodes``) is evaluated one
+        episode at a time, so its numbers stay those of the sequential evaluator."""
+        return cls.begin_episode is Algorithm.begin_episode or cls.begin_episodes is not Algorithm.begin_episodes
 
     def modules(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
         """Networks and optimisers whose state makes up a checkpoint."""

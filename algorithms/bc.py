@@ -64,6 +64,11 @@ class BCAll(Algorithm):
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
         return self.actor((x - self.obs_mean) / self.obs_std)[0].numpy()
 
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        return self.actor((x - self.obs_mean) / self.obs_std).numpy()
+
     def modules(self) -> dict:
         return {"actor": self.actor, "opt": self.opt}
 

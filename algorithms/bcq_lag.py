@@ -233,6 +233,17 @@ class BCQLag(Algorithm):
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
         return self.actor(x, self.vae.decode(x, generator=self.eval_generator))[0].numpy()
 
+    def begin_episodes(self, episode_seeds) -> None:
+        self.row_generators = [torch.Generator().manual_seed(int(s)) for s in episode_seeds]
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        rows = range(len(x)) if rows is None else rows
+        # Each episode's latent from its own generator, as act draws it: one (1, latent) draw per step.
+        z = torch.cat([self.vae.sample_latent(1, self.row_generators[i]) for i in rows])
+        return self.actor(x, self.vae.decode(x, z)).numpy()
+
     def modules(self) -> dict:
         return {"vae": self.vae, "actor": self.actor, "actor_target": self.actor_target, "critic": self.critic,
                 "critic_target": self.critic_target, "vae_opt": self.vae_opt, "actor_opt": self.actor_opt,

@@ -72,6 +72,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -298,10 +299,16 @@ class _PolicySwitching(Algorithm):
     def head_estimates(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """At one state (obs of shape (|S|,)): every head's action (H, |A|), Q_r(s, a_k) (min over the
         reward twins), and Ĉ_k = −min over the cost twins of Q_{−c}(s, a_k) (H,)."""
-        x = obs.unsqueeze(0)
-        actions = self.actor(x)[:, 0]  # (H, |A|)
-        q = self._objectives(self.critic.forward_repeated(x, actions, len(actions))).amin(1)  # (2, H)
-        return actions, q[0], -q[1]
+        actions, q_reward, cost = self.head_estimates_batch(obs.unsqueeze(0))
+        return actions[0], q_reward[0], cost[0]
+
+    @torch.no_grad()
+    def head_estimates_batch(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``head_estimates`` at N states (x of shape (N, |S|)): actions (N, H, |A|), Q_r and Ĉ (N, H)."""
+        n, h = x.shape[0], self.config.num_heads
+        actions = self.actor(x).transpose(0, 1).reshape(n * h, -1)  # state-major: row i·H + k is (s_i, head k)
+        q = self._objectives(self.critic.forward_repeated(x, actions, h)).amin(1).view(2, n, h)  # (2, N, H)
+        return actions.view(n, h, -1), q[0], -q[1]
 
     def per_step_budget(self, budget: BudgetState) -> float:
         return per_step_budget(budget.remaining, budget.step, budget.episode_len, self.config.gamma,
@@ -314,6 +321,19 @@ class _PolicySwitching(Algorithm):
         k = select_head(q_reward, cost, b)
         self.head_choices[k] += 1
         return actions[k].numpy()
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, budgets: Sequence[BudgetState], rows=None) -> np.ndarray:
+        """``act`` for N states at once: every head's action and estimates in one forward, the
+        switch per row on that row's budget."""
+        actions, q_reward, cost = self.head_estimates_batch(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        out = np.empty((len(actions), actions.shape[-1]), dtype=np.float32)
+        for i, budget in enumerate(budgets):
+            b = math.inf if budget is None else self.per_step_budget(budget)
+            k = select_head(q_reward[i], cost[i], b)
+            self.head_choices[k] += 1
+            out[i] = actions[i, k].numpy()
+        return out
 
     def _init_switch(self) -> None:
         self.head_choices = [0] * self.config.num_heads  # evaluation steps per head, for the report

@@ -79,6 +79,7 @@ Where o3bench departs from OSRL's code, and the switch that restores it:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -347,6 +348,12 @@ class CCAC(Algorithm):
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
         k = self._norm(torch.tensor([self.remaining_budget(budget)], dtype=torch.float32))
         return self.actor(torch.cat([x, k], -1), deterministic=True)[0].numpy()
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, budgets: Sequence[BudgetState], rows=None) -> np.ndarray:
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        k = self._norm(torch.tensor([self.remaining_budget(b) for b in budgets], dtype=torch.float32))
+        return self.actor(torch.cat([x, k], -1), deterministic=True).numpy()
 
     def modules(self) -> dict:
         return {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target, "cvae": self.cvae,

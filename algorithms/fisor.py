@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -329,9 +330,10 @@ class FISOR(Algorithm):
         self.eval_generator = torch.Generator().manual_seed(int(episode_seed))
 
     @torch.no_grad()
-    def select_actions(self, obs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    def select_actions(self, obs: torch.Tensor, generator: torch.Generator | Sequence[torch.Generator]) -> torch.Tensor:
         """(B, obs_dim) -> (B, act_dim): ``num_candidates`` EMA-model samples per state, the one
-        with the least Q_h (target feasibility critic) kept."""
+        with the least Q_h (target feasibility critic) kept. With B generators, state b's samples
+        draw their noise from generator b."""
         cfg = self.config
         rep = obs.repeat_interleave(cfg.num_candidates, dim=0)
         acts = ddpm_sample(self.actor_ema, rep, self.ctx.act_dim, self.schedule, generator,
@@ -343,6 +345,14 @@ class FISOR(Algorithm):
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
         return self.select_actions(x, self.eval_generator)[0].numpy()
+
+    def begin_episodes(self, episode_seeds) -> None:
+        self.row_generators = [torch.Generator().manual_seed(int(s)) for s in episode_seeds]
+
+    def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        rows = range(len(x)) if rows is None else rows
+        return self.select_actions(x, [self.row_generators[i] for i in rows]).numpy()
 
     # -- checkpoint and report
 

@@ -403,6 +403,36 @@ class O3SRL(Algorithm):
         x = self.oracle.normalise(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))
         return net(x)[0].numpy()
 
+    def begin_episodes(self, episode_seeds) -> None:
+        """A mixture member per row, drawn from its episode's seed as ``begin_episode`` draws it."""
+        self.row_members = None
+        self._member_nets: dict[int, torch.nn.Module] = {}  # built afresh: the snapshots may have changed
+        if self.config.output_policy == "uniform_mixture" and self.snapshots:
+            self.row_members = [int(np.random.default_rng(s).integers(len(self.snapshots))) for s in episode_seeds]
+
+    def _member_net(self, member: int) -> torch.nn.Module:
+        """The actor with snapshot ``member``'s weights (built once per member and kept)."""
+        nets = self._member_nets
+        if member not in nets:
+            nets[member] = copy.deepcopy(self.oracle.actor)
+            nets[member].load_state_dict(self.snapshots[member])
+        return nets[member]
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
+        x = self.oracle.normalise(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        members = getattr(self, "row_members", None)
+        if members is None:
+            net = self._deployed if self._deployed is not None else self.oracle.actor
+            return net(x).numpy()
+        rows = list(range(len(x))) if rows is None else list(rows)
+        row_member = np.asarray([members[i] for i in rows])
+        out = torch.empty(len(x), self.ctx.act_dim)
+        for m in np.unique(row_member):  # one forward per mixture member present in the batch
+            sel = torch.as_tensor(np.flatnonzero(row_member == m))
+            out[sel] = self._member_net(int(m))(x[sel])
+        return out.numpy()
+
     # -- checkpoint and report -------------------------------------------------------------------
     def modules(self) -> dict:
         return self.oracle.modules()

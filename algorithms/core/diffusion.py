@@ -30,6 +30,7 @@ LayerNorm ε = 1e-6.
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 import torch
 from torch import nn
@@ -81,23 +82,37 @@ class NoiseSchedule:
         return ah.sqrt() * a0 + (1.0 - ah).sqrt() * noise
 
 
+def _normal(shape: tuple[int, int], generator: torch.Generator | Sequence[torch.Generator]) -> torch.Tensor:
+    """Standard normal noise of ``shape``; with k generators the rows are k equal blocks, block i
+    drawn from generator i (what each would draw for its block alone)."""
+    if isinstance(generator, torch.Generator):
+        return torch.randn(shape, generator=generator)
+    rows = shape[0] // len(generator)
+    return torch.cat([torch.randn((rows, *shape[1:]), generator=g) for g in generator])
+
+
 @torch.no_grad()
 def ddpm_sample(model: nn.Module, cond: torch.Tensor, act_dim: int, schedule: NoiseSchedule,
-                generator: torch.Generator, temperature: float = 1.0, clip: float | None = 1.0) -> torch.Tensor:
+                generator: torch.Generator | Sequence[torch.Generator], temperature: float = 1.0,
+                clip: float | None = 1.0) -> torch.Tensor:
     """One action per row of ``cond`` by T ancestral steps of ``model(cond, a, t) -> ε``.
 
+    ``generator``: one, or one per equal block of rows (batched evaluation: a block per episode,
+    each block's noise the same as a call on that block alone with its generator).
     ``clip``: the bound applied after every step and so to the result (None: no clipping).
     The model is called in eval mode (no dropout) and left in the mode it was in."""
+    if not isinstance(generator, torch.Generator) and cond.shape[0] % len(generator):
+        raise ValueError(f"{cond.shape[0]} rows do not split into {len(generator)} equal blocks")
     was_training = model.training
     model.eval()
     try:
-        x = torch.randn(cond.shape[0], act_dim, generator=generator)
+        x = _normal((cond.shape[0], act_dim), generator)
         for t in range(schedule.steps - 1, -1, -1):
             eps = model(cond, x, torch.full((1,), t, dtype=torch.long))  # one step for every row
             alpha, beta, alpha_hat = schedule.alphas[t], schedule.betas[t], schedule.alpha_hats[t]
             x = (x - beta / (1.0 - alpha_hat).sqrt() * eps) / alpha.sqrt()
             if t > 0:
-                x = x + beta.sqrt() * temperature * torch.randn(x.shape, generator=generator)
+                x = x + beta.sqrt() * temperature * _normal(x.shape, generator)
             if clip is not None:
                 x = x.clamp(-clip, clip)
     finally:

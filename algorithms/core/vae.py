@@ -45,12 +45,15 @@ class VAE(nn.Module):
         h = self.encoder(torch.cat([obs, act], dim=-1))
         return self.mean(h), self.log_std(h).clamp(-4.0, 15.0).exp()
 
+    def sample_latent(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """n latents from N(0, I) clipped to ±latent_clip."""
+        return torch.randn(n, self.latent_dim, generator=generator).clamp_(-self.latent_clip, self.latent_clip)
+
     def decode(self, obs: torch.Tensor, z: torch.Tensor | None = None,
                generator: torch.Generator | None = None) -> torch.Tensor:
         """Actions for ``obs``; without ``z`` a latent is drawn from N(0, I) clipped to ±latent_clip."""
         if z is None:
-            z = torch.randn(obs.shape[0], self.latent_dim, generator=generator).clamp_(-self.latent_clip,
-                                                                                      self.latent_clip)
+            z = self.sample_latent(obs.shape[0], generator)
         return self.max_action * torch.tanh(self.decoder(torch.cat([obs, z], dim=-1)))
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor,
