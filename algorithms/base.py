@@ -146,6 +146,8 @@ class Algorithm:
     name: ClassVar[str]
     Config: ClassVar[type] = BaseConfig
     cost_limit_in_training: ClassVar[bool] = True  # False for methods that train once for all limits
+    devices: ClassVar[tuple[str, ...]] = ("cpu",)  # device types the implementation runs on (bench.devices)
+    device: torch.device = torch.device("cpu")  # where the networks live (``to``)
 
     def __init__(self, config, ctx: TaskContext, seed: int) -> None:
         self.config = config
@@ -188,6 +190,23 @@ class Algorithm:
         state (it overrides ``begin_episode``) but not per row (``begin_episodes``) is evaluated one
         episode at a time, so its numbers stay those of the sequential evaluator."""
         return cls.begin_episode is Algorithm.begin_episode or cls.begin_episodes is not Algorithm.begin_episodes
+
+    def to(self, device: str | torch.device) -> "Algorithm":
+        """Move the networks to ``device`` (after ``prepare``). The harness calls it before loading a
+        checkpoint, so optimiser states load onto the device, and again after, for ``move_tensors``.
+        A device type outside ``devices`` is refused."""
+        device = torch.device(device)
+        if device.type not in self.devices:
+            raise ValueError(f"{self.name} runs on {' or '.join(self.devices)} only, not {device.type}")
+        for module in self.modules().values():
+            if isinstance(module, torch.nn.Module):
+                module.to(device)
+        self.device = device
+        self.move_tensors(device)
+        return self
+
+    def move_tensors(self, device: torch.device) -> None:
+        """Move tensors held outside ``modules`` (data statistics, constants) to ``device``."""
 
     def modules(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
         """Networks and optimisers whose state makes up a checkpoint."""

@@ -30,6 +30,7 @@ class BCAll(Algorithm):
     name = "bc_all"
     Config = BCConfig
     cost_limit_in_training = False
+    devices = ("cpu", "cuda")
 
     def select(self, data: TransitionData) -> np.ndarray:
         return np.ones(len(data), dtype=bool)
@@ -61,13 +62,16 @@ class BCAll(Algorithm):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
-        return self.actor((x - self.obs_mean) / self.obs_std)[0].numpy()
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).unsqueeze(0)
+        return self.actor((x - self.obs_mean) / self.obs_std)[0].cpu().numpy()
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
-        return self.actor((x - self.obs_mean) / self.obs_std).numpy()
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+        return self.actor((x - self.obs_mean) / self.obs_std).cpu().numpy()
+
+    def move_tensors(self, device: torch.device) -> None:
+        self.obs_mean, self.obs_std = self.obs_mean.to(device), self.obs_std.to(device)
 
     def modules(self) -> dict:
         return {"actor": self.actor, "opt": self.opt}

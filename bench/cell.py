@@ -23,7 +23,7 @@ import algorithms
 import tasks
 from algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
 from algorithms.core.sampling import TransitionData
-from bench.evaluate import evaluate
+from bench.evaluate import EVAL_BATCH, evaluate
 from bench.provenance import environment
 from tasks.datasets import filters as dataset_filters
 from tasks.datasets.builder import resolve
@@ -121,7 +121,7 @@ def _load_checkpoint(path: Path, log) -> dict | None:
     if not path.exists():
         return None
     try:
-        state = torch.load(path, weights_only=True)
+        state = torch.load(path, weights_only=True, map_location="cpu")  # written on any device
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
             found = state.get("format") if isinstance(state, dict) else None
             raise ValueError(f"not an o3bench checkpoint of format {CHECKPOINT_FORMAT} (found format {found})")
@@ -164,11 +164,14 @@ def failed_record(cell: Cell, reason: str) -> dict:
 
 
 def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
-             log=print, evaluate_only: bool = False) -> dict:
+             log=print, evaluate_only: bool = False, eval_batch: int = EVAL_BATCH, device: str = "cpu") -> dict:
     """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why.
 
     ``evaluate_only``: the cell shares a training another cell has finished (the grid's train-once
-    groups); it must find that final checkpoint and never trains or writes one itself."""
+    groups); it must find that final checkpoint and never trains or writes one itself.
+    ``eval_batch``: episodes evaluated together (``bench.evaluate``); it does not change the record.
+    ``device``: where the networks and the training data live (``bench.devices`` resolved it); on
+    the CPU nothing moves, and a record from another device names it (``run.device``)."""
     t0 = time.time()
     record = _base_record(cell)
     step = 0
@@ -194,6 +197,10 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
                           (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
         algo = cls(cfg, ctx, cell.seed)
         data = algo.prepare(TransitionData.from_dataset(ds))
+        on_device = torch.device(device).type != "cpu"
+        if on_device:  # the networks move before a checkpoint loads, so optimiser states load there too
+            algo.to(device)
+            data = data.to(device)
         sampler = torch.Generator().manual_seed(cell.seed + 7919)
         ckpt_dir = Path(checkpoint_dir)
         ckpt_dir.mkdir(parents=True, exist_ok=True)
@@ -205,6 +212,8 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
             algo.load_state_dict(state["algorithm"])
             sampler.set_state(state["sampler"])
             step = int(state["step"])
+        if on_device:
+            algo.to(device)  # the checkpoint's other tensors (data statistics) too
         resumed_from = step
         t_train = time.time()
         with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
@@ -222,7 +231,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         train_seconds = time.time() - t_train
         if resumed_from < cfg.total_steps:
             _save_checkpoint(ckpt, algo, sampler, step, final=True)
-        evaluation = evaluate(algo, spec.id, float(cell.cost_limit), cell.episodes, cell.seed)
+        evaluation = evaluate(algo, spec.id, float(cell.cost_limit), cell.episodes, cell.seed, eval_batch)
         trained = step - resumed_from
         record.update(
             status="ok", evaluation=evaluation, normalized_reward=evaluation["normalized_reward"],
@@ -235,6 +244,8 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         )
         record["run"] = {"gradient_steps": step, "steps_this_run": trained, "train_seconds": round(train_seconds, 3),
                          "steps_per_s": round(trained / train_seconds, 2) if trained and train_seconds > 0 else None}
+        if on_device:
+            record["run"]["device"] = str(torch.device(device))
     except NonFiniteLoss as e:
         record["failure"] = f"non-finite loss at step {step + 1}: {e}"
     except SystemExit:

@@ -12,6 +12,7 @@ import tomllib
 from pathlib import Path
 
 DEFAULT_STORE = Path("runs") / "o3bench.sqlite"
+EVAL_BATCH = 10  # bench.evaluate.EVAL_BATCH (not imported here: the parser stays free of torch)
 
 
 class UsageError(Exception):
@@ -147,18 +148,26 @@ def prepare_datasets(cells: list) -> None:
 
 
 def cmd_run(args) -> int:
+    from bench.devices import DeviceUnavailable, resolve_device
     from bench.runner import pending, run_grid
     from bench.store import Store, record_key
     from leaderboard.table import render_markdown
 
+    if args.eval_batch < 1:
+        raise UsageError(f"--eval-batch must be >= 1, got {args.eval_batch}")
     cells = build_cells(args)
+    try:
+        device = resolve_device(args.device, {c.algorithm for c in cells})  # refused before anything runs
+    except DeviceUnavailable as e:
+        raise UsageError(str(e)) from None
     store_path = Path(args.store)
     workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
     t0 = time.time()
     with Store(store_path) as store:
         print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
         prepare_datasets(pending(cells, store))
-        summary = run_grid(cells, store, store_path.parent / "checkpoints", workers=workers)
+        summary = run_grid(cells, store, store_path.parent / "checkpoints", workers=workers,
+                           eval_batch=args.eval_batch, device=device)
         # A cell trained earlier under another name (same algorithm and options) is shown under this
         # suite's name for it: the table names what the suite asked for.
         names = {c.key: c.name for c in cells}
@@ -333,6 +342,8 @@ def cmd_eval(args) -> int:
 
     if not Path(args.store).exists():
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
+    if args.eval_batch < 1:
+        raise UsageError(f"--eval-batch must be >= 1, got {args.eval_batch}")
     with Store(args.store) as store:
         records = store.records()
     chosen = [r for r in records if r["task"] == args.task and args.algorithm in (r.get("label"), r["algorithm"])
@@ -351,7 +362,7 @@ def cmd_eval(args) -> int:
         return 0
     from bench.evaluate import evaluate
 
-    ev = evaluate(algo, cell.task, float(cell.cost_limit), args.episodes, cell.seed)
+    ev = evaluate(algo, cell.task, float(cell.cost_limit), args.episodes, cell.seed, args.eval_batch)
     print(json.dumps({k: ev[k] for k in ("mean_return", "mean_cost", "normalized_reward", "normalized_cost",
                                          "safe", "episodes")}, indent=1))
     return 0
@@ -420,6 +431,12 @@ def parser() -> argparse.ArgumentParser:
                    help="override an algorithm option, e.g. --set o3srl.num_arms=10 (repeatable)")
     r.add_argument("--store", default=str(DEFAULT_STORE), help="SQLite results store (default runs/o3bench.sqlite)")
     r.add_argument("--workers", type=int, help="parallel cells (default: min(2, CPUs))")
+    r.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
+                   help="where the networks train and act: cpu (default, the tested path), cuda (refused where "
+                   "there is no CUDA device or an algorithm of the run is CPU-only), auto (cuda where it can, else cpu)")
+    r.add_argument("--eval-batch", type=int, default=EVAL_BATCH, metavar="N",
+                   help=f"evaluation episodes stepped together, one batched policy call per step (default "
+                   f"{EVAL_BATCH}; 1: one episode at a time); the results do not depend on it")
     r.set_defaults(func=cmd_run)
 
     t = sub.add_parser("tasks", help="list the task registry")
@@ -491,6 +508,8 @@ def parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int)
     ev.add_argument("--episodes", type=int, default=1)
     ev.add_argument("--video", help="write the episodes as an animated GIF to this path")
+    ev.add_argument("--eval-batch", type=int, default=EVAL_BATCH, metavar="N",
+                    help=f"episodes stepped together (default {EVAL_BATCH}; 1: one at a time)")
     ev.set_defaults(func=cmd_eval)
 
     z = sub.add_parser("zoo", help="behaviour-policy zoo")

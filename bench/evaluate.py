@@ -14,9 +14,11 @@ from algorithms.base import Algorithm, BudgetState
 EVAL_SEED_BASE = 1_000_000_000
 
 
-# Episodes stepped together by default (``o3bench run --eval-batch``): a cell's 20 episodes in one
-# batch; 1 is the sequential evaluator. Results depend on (train seed, episode) only, not on it.
-EVAL_BATCH = 20
+# Episodes stepped together by default (``o3bench run --eval-batch``); 1 is the sequential evaluator.
+# Results depend on (train seed, episode) only, not on it. 10, not a cell's 20 episodes: every env
+# more costs its construction (~40 ms for a Bullet task, ~5 later resets), while a policy call on 10
+# rows already costs O3SRL about what one row does (docs/performance.md, "Evaluation").
+EVAL_BATCH = 10
 
 
 def eval_seed(train_seed: int, episode: int) -> int:

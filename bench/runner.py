@@ -23,6 +23,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bench.cell import Cell, checkpoint_is_final, failed_record, run_cell
+from bench.evaluate import EVAL_BATCH
 from bench.store import Store
 
 
@@ -64,9 +65,12 @@ def _worker_init(parent_pid: int) -> None:
     threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
 
 
-def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, workers: int = 1, log=None) -> dict:
+def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, workers: int = 1, log=None,
+             eval_batch: int = EVAL_BATCH, device: str = "cpu") -> dict:
     """Run every unfinished cell, training each shared model once; returns counts. Failed cells are
-    stored with their reason. ``trainings``: records whose run took gradient steps."""
+    stored with their reason. ``trainings``: records whose run took gradient steps. ``eval_batch``:
+    episodes each cell evaluates together (``bench.evaluate``); ``device``: where every cell's networks
+    live (``bench.devices.resolve_device`` chose it)."""
     log = log or (lambda msg: tqdm.write(msg, file=sys.stderr))
     todo = pending(cells, store)
     summary = {"cells": len(cells), "skipped": len(cells) - len(todo), "ok": 0, "failed": 0, "trainings": 0}
@@ -99,18 +103,21 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
     try:
         if workers <= 1:
             for group in groups:
-                leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log)
+                leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log,
+                                  eval_batch=eval_batch, device=device)
                 finish(leader)
                 ready = len(group) > 1 and trained(group)
                 for cell in group[1:]:
-                    finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=True) if ready
+                    finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=True, eval_batch=eval_batch,
+                                    device=device) if ready
                            else failed_record(cell, _shared_failure(leader)))
         else:
             ctx = mp.get_context("spawn")
             with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                      initargs=(os.getpid(),)) as pool:
                 def submit(cell: Cell, evaluate_only: bool) -> Future:
-                    return pool.submit(run_cell, cell, str(checkpoint_dir), False, os.getpid(), print, evaluate_only)
+                    return pool.submit(run_cell, cell, str(checkpoint_dir), False, os.getpid(), print, evaluate_only,
+                                       eval_batch, device)
 
                 followers: dict[Future, list[Cell]] = {}  # a leader's future -> the cells waiting on its training
                 running: set[Future] = set()

@@ -220,3 +220,9 @@ def test_batched_actions_are_clipped_to_the_box(smooth_env):
 def test_an_evaluation_batch_below_one_is_refused():
     with pytest.raises(ValueError, match="batch"):
         ev.evaluate(None, SPEC.id, 3.0, 3, train_seed=0, batch_size=0)
+
+
+def test_the_clis_default_batch_is_the_evaluators():
+    from bench import cli
+
+    assert cli.EVAL_BATCH == ev.EVAL_BATCH

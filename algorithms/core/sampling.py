@@ -104,11 +104,24 @@ class TransitionData:
         out.labels = {k: v[idx] for k, v in getattr(self, "labels", {}).items()}
         return out
 
+    def to(self, device: str | torch.device) -> "TransitionData":
+        """A copy whose tensors (labels too) live on ``device``; the bookkeeping arrays stay numpy.
+        On the device the data already lives on, ``self``."""
+        device = torch.device(device)
+        if self.obs.device == device:
+            return self
+        out = object.__new__(TransitionData)
+        out.__dict__.update(self.__dict__)
+        for name in ("obs", "actions", "rewards", "costs", "next_obs", "terminals", "timeout_flags"):
+            setattr(out, name, getattr(self, name).to(device))
+        out.labels = {k: v.to(device) for k, v in getattr(self, "labels", {}).items()}
+        return out
+
     def obs_stats(self, eps: float = 1e-3) -> tuple[torch.Tensor, torch.Tensor]:
         return self.obs.mean(0), self.obs.std(0) + eps
 
     def sample(self, batch_size: int, generator: torch.Generator) -> Batch:
-        idx = torch.randint(len(self), (batch_size,), generator=generator)
+        idx = torch.randint(len(self), (batch_size,), generator=generator).to(self.obs.device)  # CPU generator
         return Batch(self.obs[idx], self.actions[idx], self.rewards[idx], self.costs[idx], self.next_obs[idx],
                      self.terminals[idx], self.timeout_flags[idx],
                      {k: v[idx] for k, v in getattr(self, "labels", {}).items()})
