@@ -226,3 +226,16 @@ def test_the_clis_default_batch_is_the_evaluators():
     from bench import cli
 
     assert cli.EVAL_BATCH == ev.EVAL_BATCH
+
+
+def test_measure_eval_reports_both_paths_side_by_side(smooth_env):
+    """The function `o3bench perf` calls: one small run, every figure present and positive."""
+    from bench.perf.evaluation import measure_eval
+
+    r = measure_eval(("bc_all",), task=SPEC.id, episodes=3, batch=3, repeats=1, train_steps=1)
+    row = r["algorithms"]["bc_all"]
+    assert r["raw_env_steps_per_s"] > 0 and r["env_construction_ms"] > 0
+    for key in ("sequential_episodes_per_s", "batched_episodes_per_s", "batched_over_sequential",
+                "batched_over_raw_env", "batched_over_raw_env_without_construction"):
+        assert row[key] > 0, key
+    assert row["max_return_rel_diff"] < RTOL  # the smooth env: the two paths agree

@@ -137,7 +137,9 @@ def measure_eval(names: tuple[str, ...] = ("fisor", "o3srl"), task: str = "BallC
         stepping = clock[n, "batched"][0] - repeats * built * clock["make"][0]
         row["batched_over_raw_env_without_construction"] = env_steps[n] * repeats / stepping / raw_rate
         seq, bat = returns[n, "sequential"], returns[n, "batched"]
-        row["max_return_rel_diff"] = float(np.max(np.abs(bat - seq) / np.maximum(np.abs(seq), 1e-12)))
+        rel = np.abs(bat - seq) / np.maximum(np.abs(seq), 1e-12)
+        row["max_return_rel_diff"] = float(rel.max())
+        row["episodes_differing_over_1e-4"] = int((rel > 1e-4).sum())
         result["algorithms"][n] = row
     return result
 
@@ -165,8 +167,8 @@ def main(argv: list[str] | None = None) -> int:
               f"x{row['batched_over_sequential']:.2f}; batched evaluation {row['batched_env_steps_per_s']:.0f} env "
               f"steps/s = {row['batched_over_raw_env']:.2f} of raw stepping "
               f"({row['batched_over_raw_env_without_construction']:.2f} without building its extra envs); "
-              f"returns differ by at most "
-              f"{row['max_return_rel_diff']:.1e} (relative)")
+              f"returns differ by at most {row['max_return_rel_diff']:.1e} (relative; "
+              f"{row['episodes_differing_over_1e-4']} of {r['episodes']} episodes beyond 1e-4)")
     print(f"  machine at the end: {machine()}")
     return 0
 
