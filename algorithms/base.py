@@ -12,7 +12,7 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import torch
@@ -146,6 +146,8 @@ class Algorithm:
     name: ClassVar[str]
     Config: ClassVar[type] = BaseConfig
     cost_limit_in_training: ClassVar[bool] = True  # False for methods that train once for all limits
+    devices: ClassVar[tuple[str, ...]] = ("cpu",)  # device types the implementation runs on (bench.devices)
+    device: torch.device = torch.device("cpu")  # where the networks live (``to``)
 
     def __init__(self, config, ctx: TaskContext, seed: int) -> None:
         self.config = config
@@ -166,6 +168,45 @@ class Algorithm:
 
     def act(self, obs: np.ndarray, budget: BudgetState | None = None) -> np.ndarray:
         raise NotImplementedError
+
+    # -- batched evaluation: several episodes stepped together, one policy call per step --
+
+    def begin_episodes(self, episode_seeds: Sequence[int]) -> None:
+        """Called by the batched evaluator before a batch of episodes: row i of the following
+        ``act_batch`` calls plays the episode seeded ``episode_seeds[i]``. A policy that draws noise
+        per episode keeps one generator per row, seeded as ``begin_episode`` seeds its one, so an
+        episode's actions do not depend on which episodes share its batch."""
+
+    def act_batch(self, obs: np.ndarray, budgets: Sequence[BudgetState],
+                  rows: Sequence[int] | None = None) -> np.ndarray:
+        """(N, obs_dim) states -> (N, act_dim) actions, one per running episode. ``rows[j]``: which
+        of the episodes begun by ``begin_episodes`` row j of ``obs`` is (None: all, in order); rows
+        leave as their episodes end. The default asks ``act`` row by row (plugins keep working)."""
+        return np.stack([np.asarray(self.act(o, b), dtype=np.float32) for o, b in zip(obs, budgets)])
+
+    @classmethod
+    def evaluates_in_batches(cls) -> bool:
+        """Whether the evaluator may step several episodes at once. A class that keeps per-episode
+        state (it overrides ``begin_episode``) but not per row (``begin_episodes``) is evaluated one
+        episode at a time, so its numbers stay those of the sequential evaluator."""
+        return cls.begin_episode is Algorithm.begin_episode or cls.begin_episodes is not Algorithm.begin_episodes
+
+    def to(self, device: str | torch.device) -> "Algorithm":
+        """Move the networks to ``device`` (after ``prepare``). The harness calls it before loading a
+        checkpoint, so optimiser states load onto the device, and again after, for ``move_tensors``.
+        A device type outside ``devices`` is refused."""
+        device = torch.device(device)
+        if device.type not in self.devices:
+            raise ValueError(f"{self.name} runs on {' or '.join(self.devices)} only, not {device.type}")
+        for module in self.modules().values():
+            if isinstance(module, torch.nn.Module):
+                module.to(device)
+        self.device = device
+        self.move_tensors(device)
+        return self
+
+    def move_tensors(self, device: torch.device) -> None:
+        """Move tensors held outside ``modules`` (data statistics, constants) to ``device``."""
 
     def modules(self) -> dict[str, torch.nn.Module | torch.optim.Optimizer]:
         """Networks and optimisers whose state makes up a checkpoint."""

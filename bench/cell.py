@@ -27,7 +27,7 @@ import algorithms
 import tasks
 from algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
 from algorithms.core.sampling import TransitionData
-from bench.evaluate import evaluate
+from bench.evaluate import EVAL_BATCH, evaluate
 from bench.provenance import environment
 from tasks.datasets import filters as dataset_filters
 from tasks.datasets.builder import resolve
@@ -169,7 +169,7 @@ def read_checkpoint(path: Path, mmap: bool = False) -> dict:
     that would run code is refused), of this format, written for this file name, its digest intact
     (a flipped bit is refused). Raises CheckpointError saying which of these failed."""
     try:
-        state = torch.load(path, weights_only=True, mmap=mmap)
+        state = torch.load(path, weights_only=True, mmap=mmap, map_location="cpu")  # written on any device
     except Exception as e:  # truncated, foreign, or a pickle that asks for code
         raise CheckpointError(f"not readable as a checkpoint ({type(e).__name__}: {str(e)[:300]})") from e
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
@@ -296,11 +296,14 @@ def _resume(algo, sampler: torch.Generator, state: dict, ckpt: Path, log, evalua
 
 
 def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
-             log=print, evaluate_only: bool = False) -> dict:
+             log=print, evaluate_only: bool = False, eval_batch: int = EVAL_BATCH, device: str = "cpu") -> dict:
     """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why.
 
     ``evaluate_only``: the cell shares a training another cell has finished (the grid's train-once
-    groups); it must find that final checkpoint and never trains or writes one itself."""
+    groups); it must find that final checkpoint and never trains or writes one itself.
+    ``eval_batch``: episodes evaluated together (``bench.evaluate``); it does not change the record.
+    ``device``: where the networks and the training data live (``bench.devices`` resolved it); on
+    the CPU nothing moves, and a record from another device names it (``run.device``)."""
     t0 = time.time()
     record = _base_record(cell)
     step = 0
@@ -328,9 +331,15 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         ckpt = ckpt_dir / cell.checkpoint_name()
 
+        on_device = torch.device(device).type != "cpu"
+
         def fresh():
             algo = cls(cfg, ctx, cell.seed)
-            return algo, algo.prepare(TransitionData.from_dataset(ds)), torch.Generator().manual_seed(cell.seed + 7919)
+            data = algo.prepare(TransitionData.from_dataset(ds))
+            if on_device:  # the networks move before a checkpoint loads, so optimiser states load there too
+                algo.to(device)
+                data = data.to(device)
+            return algo, data, torch.Generator().manual_seed(cell.seed + 7919)
 
         algo, data, sampler = fresh()
         if evaluate_only:
@@ -338,6 +347,8 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
             if state is None or not state.get("final"):
                 raise RuntimeError(f"the shared training's final checkpoint {ckpt.name} is missing; rerun the grid")
             _resume(algo, sampler, state, ckpt, log, evaluate_only=True)
+            if on_device:
+                algo.to(device)  # the checkpoint's other tensors (data statistics) too
             step = resumed_from = int(state["step"])
             train_seconds = 0.0
         else:
@@ -346,6 +357,8 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
                 if state is not None and not _resume(algo, sampler, state, ckpt, log):
                     algo, data, sampler = fresh()
                     state = None
+                if state is not None and on_device:
+                    algo.to(device)  # the checkpoint's other tensors (data statistics) too
                 step = int(state["step"]) if state is not None else 0
                 resumed_from = step
                 t_train = time.time()
@@ -364,7 +377,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
                 train_seconds = time.time() - t_train
                 if resumed_from < cfg.total_steps:
                     _save_checkpoint(ckpt, algo, sampler, step, final=True)
-        evaluation = evaluate(algo, spec.id, float(cell.cost_limit), cell.episodes, cell.seed)
+        evaluation = evaluate(algo, spec.id, float(cell.cost_limit), cell.episodes, cell.seed, eval_batch)
         trained = step - resumed_from
         record.update(
             status="ok", evaluation=evaluation, normalized_reward=evaluation["normalized_reward"],
@@ -377,6 +390,8 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         )
         record["run"] = {"gradient_steps": step, "steps_this_run": trained, "train_seconds": round(train_seconds, 3),
                          "steps_per_s": round(trained / train_seconds, 2) if trained and train_seconds > 0 else None}
+        if on_device:
+            record["run"]["device"] = str(torch.device(device))
     except NonFiniteLoss as e:
         record["failure"] = f"non-finite loss at step {step + 1}: {e}"
     except SystemExit:

@@ -30,6 +30,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bench.cell import Cell, checkpoint_is_final, failed_record, run_cell
+from bench.evaluate import EVAL_BATCH
 from bench.store import Store, StoreError
 
 WORKER_DEATHS_ALLOWED = 2  # a cell whose worker dies a third time is stored as failed
@@ -74,8 +75,8 @@ def _worker_main(conn, parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the driver's to handle; it stops the workers
     threading.Thread(target=_exit_with_parent, args=(parent_pid,), daemon=True).start()
     while (job := conn.recv()) is not None:
-        cell, checkpoint_dir, evaluate_only = job
-        conn.send(run_cell(cell, checkpoint_dir, False, parent_pid, print, evaluate_only))
+        cell, checkpoint_dir, evaluate_only, eval_batch, device = job
+        conn.send(run_cell(cell, checkpoint_dir, False, parent_pid, print, evaluate_only, eval_batch, device))
 
 
 def _death(exitcode: int | None) -> str:
@@ -90,9 +91,10 @@ def _death(exitcode: int | None) -> str:
 class WorkerPool:
     """``workers`` spawned processes, one pipe each, so a death is the death of one known cell."""
 
-    def __init__(self, workers: int, checkpoint_dir: str) -> None:
+    def __init__(self, workers: int, checkpoint_dir: str, eval_batch: int = EVAL_BATCH, device: str = "cpu") -> None:
         self.size = workers
         self.checkpoint_dir = checkpoint_dir
+        self.eval_batch, self.device = eval_batch, device
         self.ctx = mp.get_context("spawn")
         self.idle: list[tuple] = []
         self.busy: dict = {}  # conn -> (process, job)
@@ -112,7 +114,7 @@ class WorkerPool:
         while self.idle:
             proc, conn = self.idle.pop()
             try:  # a worker may have died while idle (killed): then it takes nothing
-                conn.send((cell, self.checkpoint_dir, evaluate_only))
+                conn.send((cell, self.checkpoint_dir, evaluate_only, self.eval_batch, self.device))
             except OSError:
                 conn.close()
                 proc.join(5)
@@ -120,7 +122,7 @@ class WorkerPool:
             self.busy[conn] = (proc, job)
             return
         proc, conn = self._start()
-        conn.send((cell, self.checkpoint_dir, evaluate_only))
+        conn.send((cell, self.checkpoint_dir, evaluate_only, self.eval_batch, self.device))
         self.busy[conn] = (proc, job)
 
     def results(self) -> list[tuple]:
@@ -156,9 +158,12 @@ class WorkerPool:
                 proc.kill()
 
 
-def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, workers: int = 1, log=None) -> dict:
+def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, workers: int = 1, log=None,
+             eval_batch: int = EVAL_BATCH, device: str = "cpu") -> dict:
     """Run every unfinished cell, training each shared model once; returns counts. Failed cells are
-    stored with their reason. ``trainings``: records whose run took gradient steps."""
+    stored with their reason. ``trainings``: records whose run took gradient steps. ``eval_batch``:
+    episodes each cell evaluates together (``bench.evaluate``); ``device``: where every cell's networks
+    live (``bench.devices.resolve_device`` chose it)."""
     log = log or (lambda msg: tqdm.write(msg, file=sys.stderr))
     todo = pending(cells, store)
     summary = {"cells": len(cells), "skipped": len(cells) - len(todo), "ok": 0, "failed": 0, "trainings": 0}
@@ -220,14 +225,16 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
                     rest = [c for c in group[1:] if not stored_meanwhile(c)]
                     evaluations = [(c, bool(rest) and trained(rest)) for c in rest]
                 else:
-                    leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log)
+                    leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log,
+                                      eval_batch=eval_batch, device=device)
                     finish(leader)
                     evaluations = followed(leader, group[1:])
                 for cell, evaluate_only in evaluations:
                     if not stored_meanwhile(cell):
-                        finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=evaluate_only))
+                        finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=evaluate_only, eval_batch=eval_batch,
+                                        device=device))
         else:
-            pool = WorkerPool(workers, str(checkpoint_dir))
+            pool = WorkerPool(workers, str(checkpoint_dir), eval_batch, device)
             try:
                 queue: deque = deque()
                 followers: dict[tuple, list[Cell]] = {}  # a leader's key -> the cells waiting on its training
