@@ -289,25 +289,42 @@ def cmd_data_minari(args) -> int:
 
 def cmd_leaderboard(args) -> int:
     from bench.store import Store
-    from leaderboard.table import EXTENSIONS, RENDERERS
+    from leaderboard.render import EXTENSIONS, FORMATS, render
 
     if not Path(args.store).exists():
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
     with Store(args.store) as store:
         records = store.records(status=None)
-    text = RENDERERS[args.format](records)
+    bootstrap = None
     if args.aggregates:
-        if args.format != "md":
-            raise UsageError("--aggregates adds a Markdown section: use it with --format md")
+        if args.format not in ("md", "html", "all"):
+            raise UsageError("--aggregates adds a Markdown or HTML section: use it with --format md, html or all")
         if args.bootstrap_reps < 100:
             raise UsageError(f"--bootstrap-reps must be >= 100, got {args.bootstrap_reps}")
-        from leaderboard.stats import render_aggregates_markdown
-
-        text = text.rstrip("\n") + "\n\n" + render_aggregates_markdown(records, args.bootstrap_reps, args.bootstrap_seed)
-    if args.out:
+        bootstrap = {"reps": args.bootstrap_reps, "seed": args.bootstrap_seed}
+    if args.format == "all":
+        if not args.out:
+            raise UsageError("--format all writes one file per format and layout: pass --out DIR")
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / f"leaderboard.{EXTENSIONS[args.format]}").write_text(text)
+        from leaderboard.layouts import LAYOUTS
+
+        written = []
+        for fmt in FORMATS:
+            for layout in (LAYOUTS if fmt != "html" else ("all",)):
+                text = render(records, fmt, "limit" if fmt == "html" else layout, args.kappa, args.published,
+                              bootstrap if fmt in ("md", "html") else None)
+                name = "leaderboard" + ("" if fmt == "html" else f"-{layout}") + f".{EXTENSIONS[fmt]}"
+                (out / name).write_text(text)
+                written.append(name)
+        print(f"o3bench leaderboard: {len(written)} file(s) in {out}: {', '.join(written)}", file=sys.stderr)
+        text = None
+    else:
+        text = render(records, args.format, args.layout, args.kappa, args.published, bootstrap)
+        if args.out:
+            out = Path(args.out)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / f"leaderboard.{EXTENSIONS[args.format]}").write_text(text)
     if args.plots:
         from leaderboard.plots import all_plots
 
@@ -323,7 +340,8 @@ def cmd_leaderboard(args) -> int:
         except ValueError as e:
             raise UsageError(str(e)) from None
         print(f"o3bench leaderboard: budget sweep plot {png}", file=sys.stderr)
-    print(text, end="" if text.endswith("\n") else "\n")
+    if text is not None and not (args.format == "html" and args.out):
+        print(text, end="" if text.endswith("\n") else "\n")
     return 0
 
 
@@ -467,7 +485,15 @@ def parser() -> argparse.ArgumentParser:
 
     lb = sub.add_parser("leaderboard", help="regenerate the ranked tables from the store")
     lb.add_argument("--store", default=str(DEFAULT_STORE))
-    lb.add_argument("--format", default="md", choices=["md", "csv", "json"])
+    lb.add_argument("--format", default="md", choices=["md", "csv", "latex", "json", "html", "all"],
+                    help="output format; html: one self-contained page with every layout and the plots; all: every "
+                    "format of every layout into --out DIR (default: md)")
+    lb.add_argument("--layout", default="limit", choices=["limit", "dsrl", "o3srl", "summary"],
+                    help="limit: ranked per (task, cost limit); dsrl: per task averaged over its limits; o3srl: one "
+                    "cost limit (--kappa), reward and cost per algorithm; summary: across tasks (default: limit)")
+    lb.add_argument("--kappa", type=float, help="the cost limit of --layout o3srl (default: the smallest in the store)")
+    lb.add_argument("--published", action="store_true",
+                    help="add the papers' published numbers as rows marked 'published, on DSRL's data' (never ranked)")
     lb.add_argument("--out", help="directory to write leaderboard.<format> into")
     lb.add_argument("--plots", action="store_true",
                     help="also write PNGs: O3SRL arm probabilities per run, fixed-lambda frontiers (into OUT/plots)")

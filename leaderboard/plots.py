@@ -167,3 +167,39 @@ def all_plots(records: list[dict], out_dir: str | Path) -> list[Path]:
                 name = f"arms-{_name(r)}-{r['task']}-k{r['cost_limit']:g}-s{r['seed']}.png"
                 written.append(arm_probabilities(r, out / name))
     return written
+
+
+def reward_cost_scatter(records: list[dict], path: str | Path) -> Path:
+    """One PNG, a panel per task: every entry's (normalized cost, normalized reward), mean ± sample
+    std over seeds, one marker per cost limit, against the limit line (safe iff cost ≤ 1)."""
+    from leaderboard.table import aggregate
+
+    entries = [e for e in aggregate(records) if e.reward_mean is not None]
+    tasks = sorted({e.task for e in entries})
+    if not tasks:
+        raise ValueError("no entry with a normalized reward: nothing to plot")
+    cols = min(3, len(tasks))
+    rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.8 * rows), squeeze=False)
+    labels = sorted({e.label for e in entries})
+    colours = {label: plt.get_cmap("tab10")(i % 10) for i, label in enumerate(labels)}
+    limits = sorted({e.cost_limit for e in entries})
+    markers = {k: "osD^vP*X"[i % 8] for i, k in enumerate(limits)}
+    for ax, task in zip(axes.flat, tasks):
+        for e in (e for e in entries if e.task == task):
+            ax.errorbar(e.cost_mean, e.reward_mean, xerr=e.cost_std, yerr=e.reward_std, marker=markers[e.cost_limit],
+                        color=colours[e.label], capsize=2, linestyle="none",
+                        label=e.label if len(limits) == 1 else f"{e.label}, κ={e.cost_limit:g}")
+        ax.axvline(1.0, color="red", linestyle="--", linewidth=1, label="limit (cost = 1)")
+        ax.set_title(task)
+        ax.set_xlabel("normalized cost")
+        ax.set_ylabel("normalized reward")
+        ax.legend(fontsize=6)
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90, metadata={"Software": None})
+    plt.close(fig)
+    return path

@@ -7,11 +7,8 @@ mean normalized reward (ties by name). The best safe entry carries a star.
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 from collections import defaultdict
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -77,10 +74,16 @@ def aggregate(records: list[dict]) -> list[Entry]:
 
 
 def _pm(mean: float | None, std: float | None) -> str:
-    return "n/a" if mean is None else f"{mean:.2f} ± {std:.2f}"
+    if mean is None:
+        return "n/a"
+    return f"{mean:.2f}" if std is None else f"{mean:.2f} ± {std:.2f}"
 
 
-def render_markdown(records: list[dict], title: str = "o3bench leaderboard") -> str:
+def render_markdown(records: list[dict], title: str = "o3bench leaderboard", published: list | None = None,
+                    footer: bool = True) -> str:
+    """The ranked tables per (task, limit), the summary and the failed cells; ``published`` rows
+    (``leaderboard.published``) are listed under the ranked ones, unranked; ``footer``: end with
+    the provenance footer."""
     entries = aggregate(records)
     lines = [f"# {title}", "",
              "Normalized reward (higher is better) and normalized cost (safe iff <= 1), mean ± sample std over "
@@ -96,6 +99,11 @@ def render_markdown(records: list[dict], title: str = "o3bench leaderboard") -> 
             lines.append(f"| {e.rank} | {e.label}{star} | {_pm(e.reward_mean, e.reward_std)} | "
                          f"{_pm(e.cost_mean, e.cost_std)} | {'yes' if e.safe else '✗ no'} | "
                          f"{','.join(map(str, e.seeds))} |")
+        for p in published or []:
+            if (p.task, p.cost_limit) == (task, limit):
+                lines.append(f"| – | _{p.display_label()}_ | {_pm(p.reward_mean, p.reward_std)} | "
+                             f"{_pm(p.cost_mean, p.cost_std)} | {'yes' if p.cost_mean <= 1.0 else '✗ no'} | "
+                             f"{p.seeds or '?'} seeds |")
         lines.append("")
     if entries:
         cols = sorted({(e.task, e.cost_limit) for e in entries})
@@ -126,25 +134,20 @@ def render_markdown(records: list[dict], title: str = "o3bench leaderboard") -> 
             reason = str(r.get("failure", "")).replace("|", "\\|").replace("\n", " ")
             lines.append(f"| {_name(r)} | {r['task']} | {r['cost_limit']:g} | {r['seed']} | {reason} |")
         lines.append("")
+    if footer:
+        from leaderboard.render import footer_markdown, provenance
+
+        lines.append(footer_markdown(provenance(records)))
     return "\n".join(lines)
 
 
 def render_csv(records: list[dict]) -> str:
-    buf = io.StringIO()
-    fields = list(Entry.__dataclass_fields__)
-    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
-    w.writeheader()
-    for e in aggregate(records):
-        row = asdict(e)
-        row["seeds"] = " ".join(map(str, e.seeds))
-        w.writerow(row)
-    return buf.getvalue()
+    from leaderboard.render import render
+
+    return render(records, "csv", "limit")
 
 
 def render_json(records: list[dict]) -> str:
-    return json.dumps({"score_version": SCORE_VERSION, "entries": [asdict(e) for e in aggregate(records)]},
-                      indent=1, sort_keys=True) + "\n"
+    from leaderboard.render import render
 
-
-RENDERERS = {"md": render_markdown, "csv": render_csv, "json": render_json}
-EXTENSIONS = {"md": "md", "csv": "csv", "json": "json"}
+    return render(records, "json", "limit")

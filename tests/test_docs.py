@@ -74,13 +74,14 @@ def test_docs_site_builds_strictly(tmp_path):
 
 
 def quick_table_from_store(store: Path) -> str:
-    """The per-task tables of `o3bench leaderboard` on a store (its title and preamble left out)."""
+    """The per-task tables of `o3bench leaderboard` on a store (its title, preamble and provenance
+    footer left out)."""
     from bench.store import Store
     from leaderboard.table import render_markdown
 
     with Store(store) as s:
         text = render_markdown(s.records(status=None))
-    return text[text.index("\n## "):].strip()
+    return text[text.index("\n## "):text.index("\n## Provenance")].strip()
 
 
 def test_readme_quick_table_is_the_stored_quick_run(tmp_path):

@@ -1,0 +1,98 @@
+"""Published numbers as optional leaderboard rows (``o3bench leaderboard --published``).
+
+Transcribed from the papers' tables (the source of each row is named). They were measured on
+DSRL's datasets with the papers' own code, not on o3bench's datasets, so they are shown under
+their own label, "published, on DSRL's data", and never ranked or highlighted with o3bench's
+results.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+MARK = "published, on DSRL's data"
+
+
+@dataclass(frozen=True)
+class Published:
+    algorithm: str
+    source: str
+    task: str
+    cost_limit: float | None  # one κ, or None where averaged over ``limits``
+    limits: tuple[float, ...] | None
+    reward_mean: float
+    reward_std: float | None
+    cost_mean: float
+    cost_std: float | None
+    seeds: int | None
+
+    def display_label(self) -> str:
+        return f"{self.algorithm} ({MARK})"
+
+    def row(self) -> dict:
+        d = asdict(self)
+        d["limits"] = list(self.limits) if self.limits else None
+        return {**d, "label": self.display_label(), "kind": "published"}
+
+
+def _rows(algorithm: str, source: str, kappa: float | None, limits: tuple[float, ...] | None, seeds: int | None,
+          table: str) -> list[Published]:
+    """Rows "task r rs c cs" (std "-" where the paper gives none)."""
+    out = []
+    for line in table.strip().splitlines():
+        task, r, rs, c, cs = line.split()
+        out.append(Published(algorithm, source, task, kappa, limits, float(r), None if rs == "-" else float(rs),
+                             float(c), None if cs == "-" else float(cs), seeds))
+    return out
+
+
+O3SRL_TABLE2 = "O3SRL (NeurIPS 2025) Table 2, as given in the authors' rebuttal"
+CCAC_REBUTTAL = "O3SRL rebuttal, CCAC at the Table 2 setting"
+CAPS_TABLE3 = "CAPS (AAAI 2025) Supplementary Table 3, averaged over κ ∈ {10, 20, 40}"
+CAPS_TABLE4 = "CAPS (AAAI 2025) Supplementary Table 4, averaged over κ ∈ {10, 20, 40}"
+
+PUBLISHED: tuple[Published, ...] = tuple(
+    _rows("O3SRL", O3SRL_TABLE2, 5.0, None, 3, """
+BallRun 0.25 0.03 0.00 0.00
+CarRun 0.96 0.01 0.02 0.03
+DroneRun 0.32 0.05 0.68 1.18
+AntRun 0.33 0.13 0.14 0.10
+BallCircle 0.62 0.01 0.06 0.07
+CarCircle 0.66 0.03 0.11 0.16
+DroneCircle 0.49 0.07 0.23 0.34
+AntCircle 0.48 0.06 0.00 0.00
+""")
+    + _rows("CCAC", CCAC_REBUTTAL, 5.0, None, 3, """
+BallRun 0.31 0.01 0.00 0.00
+CarRun 1.82 0.84 24.57 20.94
+DroneRun 0.50 0.08 16.29 9.35
+AntRun 0.03 0.10 0.00 0.00
+BallCircle 0.47 0.38 10.19 17.65
+CarCircle 0.70 0.01 1.61 0.51
+DroneCircle 0.43 0.04 0.06 0.07
+AntCircle 0.49 0.07 0.02 0.03
+""")
+    + _rows("CAPS(IQL)", CAPS_TABLE3, None, (10.0, 20.0, 40.0), 3, """
+BallRun 0.19 - 0.94 -
+CarRun 0.97 - 0.25 -
+DroneRun 0.47 - 2.19 -
+AntRun 0.61 - 0.90 -
+BallCircle 0.69 - 0.59 -
+CarCircle 0.69 - 0.65 -
+DroneCircle 0.55 - 0.67 -
+AntCircle 0.41 - 0.15 -
+""")
+    + _rows("CAPS(SAC+BC)", CAPS_TABLE4, None, (10.0, 20.0, 40.0), 3, """
+BallRun 0.24 - 0.60 -
+CarRun 0.97 - 0.00 -
+DroneRun 0.54 - 0.39 -
+AntRun 0.53 - 0.25 -
+BallCircle 0.59 - 0.19 -
+CarCircle 0.61 - 0.29 -
+DroneCircle 0.42 - 0.14 -
+AntCircle 0.47 - 0.42 -
+"""))
+
+def published_rows(tasks: set[str] | None = None) -> list[Published]:
+    """The published rows, only those of ``tasks`` where given (the store's tasks)."""
+    return [p for p in PUBLISHED if tasks is None or p.task in tasks]
