@@ -47,7 +47,7 @@ document.querySelectorAll("table.sortable").forEach(function (table) {
 STYLE = """
 body { font-family: sans-serif; margin: 2em; max-width: 80em; }
 table { border-collapse: collapse; margin: 0.5em 0 1.5em; }
-th, td { padding: 0.2em 0.6em; border-bottom: 1px solid #ddd; text-align: right; }
+th, td { padding: 0.2em 0.6em; border-bottom: 1px solid #ddd; text-align: right; white-space: nowrap; }
 th:first-child, td:first-child { text-align: left; }
 th { cursor: pointer; border-bottom: 2px solid #333; user-select: none; }
 th[aria-sort="ascending"]::after { content: " \\25B2"; }
