@@ -94,5 +94,6 @@ AntCircle 0.47 - 0.42 -
 """))
 
 def published_rows(tasks: set[str] | None = None) -> list[Published]:
-    """The published rows, only those of ``tasks`` where given (the store's tasks)."""
-    return [p for p in PUBLISHED if tasks is None or p.task in tasks]
+    """The published rows, only those of ``tasks`` where given (the store's tasks), by task and name."""
+    rows = [p for p in PUBLISHED if tasks is None or p.task in tasks]
+    return sorted(rows, key=lambda p: (p.task, p.algorithm))
