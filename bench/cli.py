@@ -295,6 +295,22 @@ def cmd_leaderboard(args) -> int:
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
     with Store(args.store) as store:
         records = store.records(status=None)
+        from leaderboard import external
+
+        if args.add:
+            from tasks.spec import SPECS
+
+            try:
+                with open(args.add, "rb") as f:
+                    raw = f.read(external.MAX_BYTES + 1)  # no more than one byte past the limit is read
+                doc = external.add(store.db, raw, set(SPECS), external.store_hashes(records))
+            except OSError as e:
+                raise UsageError(f"--add {args.add}: {e.strerror or e}") from None
+            except external.ExternalResultsError as e:
+                raise UsageError(f"--add {args.add}: refused, nothing changed: {e}") from None
+            print(f"o3bench leaderboard: added {len(doc['results'])} external result(s) of "
+                  f"{doc['provenance']['group']} from {args.add}", file=sys.stderr)
+        records += external.store_records(store.db)
     bootstrap = None
     if args.aggregates:
         if args.format not in ("md", "html", "all"):
@@ -494,6 +510,9 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--kappa", type=float, help="the cost limit of --layout o3srl (default: the smallest in the store)")
     lb.add_argument("--published", action="store_true",
                     help="add the papers' published numbers as rows marked 'published, on DSRL's data' (never ranked)")
+    lb.add_argument("--add", metavar="RESULTS_JSON",
+                    help="first add another group's results (schema: docs/leaderboard.md); a bad file is refused with "
+                    "the reason and changes nothing; accepted rows are labelled external")
     lb.add_argument("--out", help="directory to write leaderboard.<format> into")
     lb.add_argument("--plots", action="store_true",
                     help="also write PNGs: O3SRL arm probabilities per run, fixed-lambda frontiers (into OUT/plots)")

@@ -276,19 +276,23 @@ def data_rows(records: list[dict], layout: str, kappa: float | None = None, publ
     """The machine-readable rows of a layout (CSV and JSON): raw numbers, no markup."""
     from dataclasses import asdict
 
+    external = {_name(r) for r in records if r.get("external")}
+
+    def kind(label: str) -> str:
+        return "external" if label.split("@")[0] in external else "o3bench"
+
     if layout in ("limit", "o3srl"):
         k = default_kappa(records) if kappa is None else float(kappa)
-        rows = [{**asdict(e), "kind": "external" if "(external:" in e.label else "o3bench"} for e in aggregate(records)
+        rows = [{**asdict(e), "kind": kind(e.label)} for e in aggregate(records)
                 if layout == "limit" or e.cost_limit == k]
         for p in published or []:
             if p.cost_limit is not None and (layout == "limit" or p.cost_limit == k):
                 rows.append(p.row())
         return rows
     if layout == "dsrl":
-        rows = [{**asdict(a), "kind": "external" if "(external:" in a.label else "o3bench"}
-                for a in task_averages(records)]
+        rows = [{**asdict(a), "kind": kind(a.label)} for a in task_averages(records)]
         rows += [p.row() for p in published or [] if p.limits]
         return rows
     if layout == "summary":
-        return [asdict(s) for s in summary_rows(records)]
+        return [{**asdict(s), "kind": kind(s.label)} for s in summary_rows(records)]
     raise ValueError(f"unknown layout {layout!r}; one of {', '.join(LAYOUTS)}")
