@@ -328,8 +328,10 @@ def cmd_leaderboard(args) -> int:
         written = []
         for fmt in FORMATS:
             for layout in (LAYOUTS if fmt != "html" else ("all",)):
+                # The aggregates (a bootstrap each time) go where they belong: the page and limit-md.
+                with_aggregates = fmt == "html" or (fmt == "md" and layout == "limit")
                 text = render(records, fmt, "limit" if fmt == "html" else layout, args.kappa, args.published,
-                              bootstrap if fmt in ("md", "html") else None)
+                              bootstrap if with_aggregates else None)
                 name = "leaderboard" + ("" if fmt == "html" else f"-{layout}") + f".{EXTENSIONS[fmt]}"
                 (out / name).write_text(text)
                 written.append(name)

@@ -179,3 +179,25 @@ def test_cli_layout_and_latex_are_the_renderers_output(tmp_path, capsys):
     assert main(["leaderboard", "--store", str(path), "--layout", "o3srl", "--kappa", "10", "--out",
                  str(tmp_path / "out")]) == 0
     assert (tmp_path / "out" / "leaderboard.md").read_text() == render(records, "md", "o3srl", kappa=10.0)
+
+
+def test_format_all_writes_every_format_of_every_layout_from_the_quick_store(tmp_path, capsys):
+    import shutil
+
+    from bench.cli import main
+    from bench.store import Store
+    from leaderboard.render import FORMATS
+
+    store = tmp_path / "quick.sqlite"
+    shutil.copy(Path(__file__).parent.parent / "docs" / "results" / "quick.sqlite", store)
+    out = tmp_path / "all"
+    assert main(["leaderboard", "--store", str(store), "--format", "all", "--out", str(out), "--published"]) == 0
+    expected = {f"leaderboard-{lay}.{EXTENSIONS[f]}" for lay in layouts.LAYOUTS for f in FORMATS if f != "html"}
+    assert {p.name for p in out.iterdir()} == expected | {"leaderboard.html"}
+    with Store(store) as s:
+        records = s.records(status=None)
+    for lay in layouts.LAYOUTS:
+        for f in ("md", "csv", "latex", "json"):
+            assert (out / f"leaderboard-{lay}.{EXTENSIONS[f]}").read_text() == render(records, f, lay, published=True)
+    assert (out / "leaderboard.html").read_text() == render(records, "html", published=True)
+    assert main(["leaderboard", "--store", str(store), "--format", "all"]) == 2  # needs --out
