@@ -92,3 +92,18 @@ def test_readme_quick_table_is_the_stored_quick_run(tmp_path):
     store = tmp_path / "quick.sqlite"
     shutil.copy(ROOT / "docs" / "results" / "quick.sqlite", store)  # the store opens read-write
     assert between((ROOT / "README.md").read_text(), "quick-results") == quick_table_from_store(store)
+
+
+def test_readme_quick_summary_is_the_stored_quick_run(tmp_path):
+    """The README's summary across tasks is `o3bench leaderboard --layout summary` on the quick store."""
+    import shutil
+
+    from bench.store import Store
+    from leaderboard.render import render
+
+    store = tmp_path / "quick.sqlite"
+    shutil.copy(ROOT / "docs" / "results" / "quick.sqlite", store)
+    with Store(store) as s:
+        text = render(s.records(status=None), "md", "summary")
+    expected = text[text.index("## Summary"):text.index("\n## Provenance")].strip()
+    assert between((ROOT / "README.md").read_text(), "quick-summary") == expected
