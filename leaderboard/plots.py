@@ -22,6 +22,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def _save(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Write a figure as PNG (no software tag, so the same store gives the same bytes) and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, metadata={"Software": None})
+    plt.close(fig)
+    return path
+
+
 def _name(r: dict) -> str:
     return r.get("label") or r["algorithm"]
 
@@ -46,11 +55,7 @@ def arm_probabilities(record: dict, path: str | Path) -> Path:
     bottom.set_ylabel("λ played")
     bottom.set_xlabel("gradient step")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _arm_index(r: dict) -> int | None:
@@ -98,11 +103,7 @@ def fixed_lambda_frontier(records: list[dict], out_dir: str | Path) -> list[Path
         ax.set_title(f"{task}, κ={limit:g}")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        path = Path(out_dir) / f"frontier-{task}-k{limit:g}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(fig, Path(out_dir) / f"frontier-{task}-k{limit:g}.png"))
     return written
 
 
@@ -151,11 +152,7 @@ def budget_sweep(records: list[dict], path: str | Path, tasks: list[str] | None 
         bottom.legend(fontsize=7)
     fig.suptitle("Budget sweep: each entry evaluated at every cost limit\n(mean ± sample std over seeds)", fontsize=9)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, metadata={"Software": None})
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def all_plots(records: list[dict], out_dir: str | Path) -> list[Path]:
@@ -198,8 +195,4 @@ def reward_cost_scatter(records: list[dict], path: str | Path) -> Path:
     for ax in list(axes.flat)[len(tasks):]:
         ax.axis("off")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90, metadata={"Software": None})
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=90)
