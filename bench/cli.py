@@ -534,10 +534,7 @@ def cmd_perf(args) -> int:
     return 0
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="o3bench", description="Offline safe RL benchmark harness (O3SRL and baselines)")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_run_parser(sub) -> None:
     r = sub.add_parser("run", help="run a suite (default: quick) and print its leaderboard")
     r.add_argument("--suite", default="quick", help="suite name (bench/suites/*.toml) or path to a .toml file")
     r.add_argument("--tasks", help="comma-separated task ids (override the suite's)")
@@ -565,14 +562,20 @@ def parser() -> argparse.ArgumentParser:
                    "float32 rounding that contacts amplify (docs/cli.md)")
     r.set_defaults(func=cmd_run)
 
+
+def _add_tasks_parser(sub) -> None:
     t = sub.add_parser("tasks", help="list the task registry")
     t.add_argument("--json", action="store_true")
     t.set_defaults(func=cmd_tasks)
 
+
+def _add_algorithms_parser(sub) -> None:
     a = sub.add_parser("algorithms", help="list the algorithms and their options")
     a.add_argument("--json", action="store_true")
     a.set_defaults(func=cmd_algorithms)
 
+
+def _add_data_parser(sub) -> None:
     d = sub.add_parser("data", help="build and inspect DSRL-format datasets")
     dsub = d.add_subparsers(dest="data_cmd", required=True)
     b = dsub.add_parser("build", help="build a dataset from the behaviour zoo")
@@ -608,6 +611,8 @@ def parser() -> argparse.ArgumentParser:
                     help="Minari's dataset folder (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     im.set_defaults(func=cmd_data_minari)
 
+
+def _add_leaderboard_parser(sub) -> None:
     lb = sub.add_parser("leaderboard", help="regenerate the ranked tables from the store")
     lb.add_argument("--store", default=str(DEFAULT_STORE))
     lb.add_argument("--format", default="md", choices=["md", "csv", "latex", "json", "html", "all"],
@@ -637,6 +642,8 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--sweep-algorithms", help="comma-separated algorithm or suite variant names for --sweep-plot")
     lb.set_defaults(func=cmd_leaderboard)
 
+
+def _add_perf_parser(sub) -> None:
     pf = sub.add_parser("perf", help="gradient steps/s of every algorithm against plain PyTorch loops, evaluation "
                         "against raw env stepping, dataset rollouts: side by side in one run")
     pf.add_argument("--algorithms", help="comma-separated algorithm names (default: every registered one)")
@@ -650,6 +657,8 @@ def parser() -> argparse.ArgumentParser:
     pf.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     pf.set_defaults(func=cmd_perf)
 
+
+def _add_eval_parser(sub) -> None:
     ev = sub.add_parser("eval", help="re-evaluate a stored cell's final policy; --video records a GIF")
     ev.add_argument("--store", default=str(DEFAULT_STORE))
     ev.add_argument("--task", required=True)
@@ -662,6 +671,8 @@ def parser() -> argparse.ArgumentParser:
                     help=f"episodes stepped together (default {EVAL_BATCH}; 1: one at a time)")
     ev.set_defaults(func=cmd_eval)
 
+
+def _add_zoo_parser(sub) -> None:
     z = sub.add_parser("zoo", help="behaviour-policy zoo")
     zsub = z.add_subparsers(dest="zoo_cmd", required=True)
     zt = zsub.add_parser("train", help="train (or resume) a task's zoo")
@@ -690,6 +701,19 @@ def parser() -> argparse.ArgumentParser:
     zf.add_argument("--seed", type=int, default=0)
     zf.add_argument("--out", help="zoo directory (default: the package's tasks/zoo)")
     z.set_defaults(func=cmd_zoo)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="o3bench", description="Offline safe RL benchmark harness (O3SRL and baselines)")
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_run_parser(sub)
+    _add_tasks_parser(sub)
+    _add_algorithms_parser(sub)
+    _add_data_parser(sub)
+    _add_leaderboard_parser(sub)
+    _add_perf_parser(sub)
+    _add_eval_parser(sub)
+    _add_zoo_parser(sub)
     return p
 
 
