@@ -56,10 +56,10 @@ def checkpoint_step(path: Path) -> int:
         return 0
 
 
-def _stored_rates(records: list[dict], cell: Cell) -> Rates | None:
+def _stored_rates(records: list[dict], cell: Cell, algorithm_hash: str) -> Rates | None:
     def pick(same_task: bool) -> list[dict]:
         return [r for r in records if r.get("algorithm") == cell.algorithm
-                and r.get("algorithm_config_hash") == _algorithm_hash(cell)
+                and r.get("algorithm_config_hash") == algorithm_hash
                 and (r.get("task") == cell.task) == same_task and isinstance(r.get("run"), dict)
                 and r["run"].get("steps_per_s") and r["run"].get("wall_seconds") is not None]
     for same_task, source in ((True, "store"), (False, "store, other task")):
@@ -131,7 +131,7 @@ def estimate(cells: list[Cell], store: Store, checkpoint_dir: str | Path, probe_
                 out.append(CellEstimate(cell, 0, float("nan"), "invalid options"))
                 continue
             if rates_key not in cache:
-                rates = _stored_rates(records, cell)
+                rates = _stored_rates(records, cell, rates_key[1])
                 if rates is None and probe_missing:
                     t0 = time.time()
                     rates = probe(cell)

@@ -226,17 +226,13 @@ def measure_env(task: str = "BallCircle", steps: int = 4000, episodes: int = 10,
     from algorithms.base import Algorithm
     from bench.evaluate import evaluate
 
+    from bench.perf.evaluation import raw_env_steps
+
     spec = tasks.get(task)
+    raw_s, raw_cpu = raw_env_steps(spec.id, steps, seed)
     env = tasks.make(spec.id)
     rng = np.random.default_rng(seed)
     low, high = env.action_space.low, env.action_space.high
-    env.reset(seed=seed)
-    c0, t0 = time.process_time(), time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(rng.uniform(low, high).astype(np.float32))
-        if terminated or truncated:
-            env.reset()
-    raw_s, raw_cpu = time.perf_counter() - t0, time.process_time() - c0
     env.close()
 
     class RandomPolicy(Algorithm):
