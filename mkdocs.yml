@@ -19,7 +19,6 @@ plugins:
   - mkdocstrings:
       handlers:
         python:
-          paths: [.]
           options:
             show_source: false
             show_root_heading: true

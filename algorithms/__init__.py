@@ -1,39 +1,34 @@
-"""Algorithm registry: name -> "module:Class", imported lazily; unknown names suggest the closest.
+"""Algorithm registry: name -> class, built-ins and plugins alike; unknown names suggest the closest.
 
-Adding an algorithm: write ``algorithms/<name>.py`` with a Config dataclass and an ``Algorithm``
-subclass, then add one line here (see the README, "Adding an algorithm").
+Built-ins are listed in ``BUILTINS`` ("module:Class", imported lazily). A plugin is an installed
+distribution that declares an entry point in the ``o3bench.algorithms`` group (``name =
+"package.module:Class"``; ``o3bench new-algorithm NAME`` writes one): entry points live in the
+installed metadata, so spawned workers and Ray tasks find the same registry as the driver. A
+plugin that fails to import, is not an ``Algorithm``, disagrees with its entry point's name or
+shadows a built-in is reported (``broken()``, ``o3bench algorithms``) and never breaks the others.
+The description is the class's ``description``.
 """
 
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import entry_points
 
-from algorithms.base import Algorithm, BudgetState, TaskContext, config_hash, config_help, make_config
-from tasks.spec import closest
+from o3bench.algorithms.base import Algorithm, BudgetState, TaskContext, config_hash, config_help, make_config
+from o3bench.tasks.spec import closest
 
-REGISTRY: dict[str, str] = {
-    "o3srl": "algorithms.o3srl:O3SRL",
-    "fixed_lambda": "algorithms.o3srl:FixedLambda",
-    "bc_all": "algorithms.bc:BCAll",
-    "bc_safe": "algorithms.bc:BCSafe",
-    "bcq_lag": "algorithms.bcq_lag:BCQLag",
-    "fisor": "algorithms.fisor:FISOR",
-    "ccac": "algorithms.ccac:CCAC",
-    "caps": "algorithms.caps:CAPS",
-    "caps_sac": "algorithms.caps:CAPSSAC",
-}
+ENTRY_POINT_GROUP = "o3bench.algorithms"
 
-DESCRIPTIONS = {
-    "o3srl": "O3SRL (NeurIPS 2025): EXP3 over K Lagrange multipliers around a TD3+BC oracle",
-    "fixed_lambda": "O3SRL's oracle with one fixed multiplier (arm fixed_arm of the grid) for the whole run",
-    "bc_all": "behaviour cloning on every transition (OSRL BC-All)",
-    "bc_safe": "behaviour cloning on trajectories with cost <= limit (OSRL BC-Safe)",
-    "bcq_lag": "BCQ-Lag (OSRL): VAE + perturbation actor, double-Q reward and cost critics, PID Lagrangian",
-    "fisor": "FISOR (ICLR 2024): feasibility critic by reachability + feasibility-weighted diffusion policy; one model for every limit",
-    "ccac": "CCAC (ICLR 2025): actor, critics, CVAE and OOD classifier conditioned on the remaining budget; "
-            "one model for every limit",
-    "caps": "CAPS(IQL) (AAAI 2025): multi-head IQL actor trained once, switches heads on the budget left",
-    "caps_sac": "CAPS(SAC+BC) (AAAI 2025): multi-head SAC+BC actor trained once, switches heads on the budget left",
+BUILTINS: dict[str, str] = {
+    "o3srl": "o3bench.algorithms.o3srl:O3SRL",
+    "fixed_lambda": "o3bench.algorithms.o3srl:FixedLambda",
+    "bc_all": "o3bench.algorithms.bc:BCAll",
+    "bc_safe": "o3bench.algorithms.bc:BCSafe",
+    "bcq_lag": "o3bench.algorithms.bcq_lag:BCQLag",
+    "fisor": "o3bench.algorithms.fisor:FISOR",
+    "ccac": "o3bench.algorithms.ccac:CCAC",
+    "caps": "o3bench.algorithms.caps:CAPS",
+    "caps_sac": "o3bench.algorithms.caps:CAPSSAC",
 }
 
 
@@ -42,16 +37,79 @@ class UnknownAlgorithmError(KeyError):
         return str(self.args[0])
 
 
+class BrokenPluginError(UnknownAlgorithmError):
+    """A plugin is installed under this name but cannot be used; the message says why."""
+
+
+def _load(target: str) -> type:
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _plugin_targets() -> dict[str, str]:
+    """Installed entry points of the group, name -> "module:Class" (first distribution wins)."""
+    found: dict[str, str] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        found.setdefault(ep.name, ep.value)
+    return found
+
+
+_plugins: dict[str, type[Algorithm]] | None = None
+_broken: dict[str, str] = {}
+
+
+def _scan_plugins() -> dict[str, type[Algorithm]]:
+    """Import every plugin once per process; a failing one goes to ``_broken`` with its reason."""
+    global _plugins
+    if _plugins is None:
+        loaded: dict[str, type[Algorithm]] = {}
+        for name, target in _plugin_targets().items():
+            try:
+                if name in BUILTINS:
+                    raise ValueError(f"it shadows the built-in {name!r}; rename its entry point")
+                cls = _load(target)
+                if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
+                    raise TypeError(f"{target} is not a subclass of o3bench.algorithms.base.Algorithm")
+                if getattr(cls, "name", None) != name:
+                    raise ValueError(f"{target}.name is {getattr(cls, 'name', None)!r}, its entry point says {name!r}")
+                loaded[name] = cls
+            except Exception as e:  # a broken plugin is reported, never fatal to the others
+                _broken[name] = f"plugin {name!r} ({target}): {type(e).__name__}: {e}"
+        _plugins = loaded
+    return _plugins
+
+
 def get(name: str) -> type[Algorithm]:
-    if name not in REGISTRY:
-        raise UnknownAlgorithmError(f"unknown algorithm {name!r}: {closest(name, list(REGISTRY))}")
-    module, cls = REGISTRY[name].split(":")
-    return getattr(importlib.import_module(module), cls)
+    """The class registered as ``name``."""
+    if name in BUILTINS:
+        return _load(BUILTINS[name])
+    plugins = _scan_plugins()
+    if name in plugins:
+        return plugins[name]
+    if name in _broken:
+        raise BrokenPluginError(_broken[name])
+    raise UnknownAlgorithmError(f"unknown algorithm {name!r}: {closest(name, names())}")
 
 
 def names() -> list[str]:
-    return list(REGISTRY)
+    """Every usable algorithm: the built-ins, then installed plugins by name."""
+    return list(BUILTINS) + sorted(_scan_plugins())
 
 
-__all__ = ["get", "names", "REGISTRY", "Algorithm", "TaskContext", "BudgetState", "make_config", "config_hash",
-           "config_help", "UnknownAlgorithmError"]
+def builtin_names() -> list[str]:
+    return list(BUILTINS)
+
+
+def broken() -> dict[str, str]:
+    """Plugins that are installed but unusable, name -> the reason."""
+    _scan_plugins()
+    return dict(_broken)
+
+
+def description(name: str) -> str:
+    return getattr(get(name), "description", "")
+
+
+__all__ = ["get", "names", "builtin_names", "broken", "description", "BUILTINS", "ENTRY_POINT_GROUP", "Algorithm",
+           "TaskContext", "BudgetState", "make_config", "config_hash", "config_help", "UnknownAlgorithmError",
+           "BrokenPluginError"]

@@ -13,9 +13,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from algorithms.base import Algorithm, BaseConfig, doc
-from algorithms.core.networks import DeterministicActor
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.base import Algorithm, BaseConfig, doc
+from o3bench.algorithms.core.networks import DeterministicActor
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 
 @dataclass
@@ -28,6 +28,7 @@ class BCConfig(BaseConfig):
 
 class BCAll(Algorithm):
     name = "bc_all"
+    description = 'behaviour cloning on every transition (OSRL BC-All)'
     Config = BCConfig
     cost_limit_in_training = False
     devices = ("cpu", "cuda")
@@ -88,6 +89,7 @@ class BCAll(Algorithm):
 
 class BCSafe(BCAll):
     name = "bc_safe"
+    description = 'behaviour cloning on trajectories with cost <= limit (OSRL BC-Safe)'
     cost_limit_in_training = True
 
     def select(self, data: TransitionData) -> np.ndarray:

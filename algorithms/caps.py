@@ -78,10 +78,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms.base import Algorithm, BaseConfig, BudgetState, doc
-from algorithms.core.budget import check_time_limits, cost_threshold
-from algorithms.core.ensemble import CriticEnsemble, ValueEnsemble, frozen_copy, set_requires_grad, soft_update_
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, doc
+from o3bench.algorithms.core.budget import check_time_limits, cost_threshold
+from o3bench.algorithms.core.ensemble import CriticEnsemble, ValueEnsemble, frozen_copy, set_requires_grad, soft_update_
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 ACTOR_SCHEDULES = ("cosine", "none")
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -349,6 +349,7 @@ class _PolicySwitching(Algorithm):
 
 class CAPS(_PolicySwitching):
     name = "caps"
+    description = 'CAPS(IQL) (AAAI 2025): multi-head IQL actor trained once, switches heads on the budget left'
     Config = CAPSConfig
     critic_heads = 2  # twins per objective
 
@@ -430,6 +431,7 @@ class CAPS(_PolicySwitching):
 
 class CAPSSAC(_PolicySwitching):
     name = "caps_sac"
+    description = 'CAPS(SAC+BC) (AAAI 2025): multi-head SAC+BC actor trained once, switches heads on the budget left'
     Config = CAPSSACConfig
 
     def prepare(self, data: TransitionData) -> TransitionData:

@@ -28,11 +28,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from algorithms.base import Algorithm, BaseConfig, TaskContext, doc
-from algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
-from algorithms.core.exp3 import Exp3, theory_eta
-from algorithms.core.oracles import ORACLES, TWIN_RULES
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
+from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
+from o3bench.algorithms.core.exp3 import Exp3, theory_eta
+from o3bench.algorithms.core.oracles import ORACLES, TWIN_RULES
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 LEARNERS = ("exp3", "hedge", "ogd", "fixed")
 FEEDBACKS = ("lagrangian_critic", "split_critics", "cost_violation")
@@ -179,6 +179,7 @@ class O3SRL(Algorithm):
     """See the module docstring; the config's switches are listed by ``o3bench algorithms --json``."""
 
     name = "o3srl"
+    description = 'O3SRL (NeurIPS 2025): EXP3 over K Lagrange multipliers around a TD3+BC oracle'
     Config = O3SRLConfig
 
     def __init__(self, config: O3SRLConfig, ctx: TaskContext, seed: int) -> None:
@@ -490,6 +491,7 @@ class FixedLambda(O3SRL):
     rebuttal's fixed-lambda arms): measures what the bandit adds."""
 
     name = "fixed_lambda"
+    description = "O3SRL's oracle with one fixed multiplier (arm fixed_arm of the grid) for the whole run"
     Config = FixedLambdaConfig
 
     def __init__(self, config: FixedLambdaConfig, ctx: TaskContext, seed: int) -> None:

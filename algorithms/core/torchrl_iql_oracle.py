@@ -37,10 +37,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from algorithms.core.networks import DeterministicActor, TwinQ, mlp
-from algorithms.core.oracles import GaussianActor, IQLOracle, Oracle, independent_normal
-from algorithms.core.sampling import Batch
-from algorithms.core.torchrl_oracle import REWARD_KEY, QHead
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp
+from o3bench.algorithms.core.oracles import GaussianActor, IQLOracle, Oracle, independent_normal
+from o3bench.algorithms.core.sampling import Batch
+from o3bench.algorithms.core.torchrl_oracle import REWARD_KEY, QHead
 
 
 def import_torchrl(oracle: str):

@@ -36,9 +36,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from algorithms.core.networks import DeterministicActor, TwinQ
-from algorithms.core.oracles import Oracle, TD3BCOracle
-from algorithms.core.sampling import Batch
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ
+from o3bench.algorithms.core.oracles import Oracle, TD3BCOracle
+from o3bench.algorithms.core.sampling import Batch
 
 REWARD_KEY = "lag_reward"  # read by the loss from ("next", REWARD_KEY)
 

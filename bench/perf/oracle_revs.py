@@ -5,7 +5,7 @@ The other revision's ``algorithms/core/oracles.py`` is read with ``git show`` an
 private name next to the current one (both use this tree's budget, networks and sampling modules),
 so a change to the oracles is timed before and after on one machine in one run:
 
-    python -m bench.perf.oracle_revs --rev 8507f63 [--oracle td3bc] [--blocks 10] [--block-steps 50]
+    python -m o3bench.bench.perf.oracle_revs --rev 8507f63 [--oracle td3bc] [--blocks 10] [--block-steps 50]
 
 Shapes: BallCircle's (obs 8, act 2), 2 x 256 MLPs, batch 256, one thread, separate reward and cost
 critics (O3SRL's default) and the single shaped critic.
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import torch
 
-from algorithms.core import oracles as current
-from bench.perf.critic_modes import random_data
+from o3bench.algorithms.core import oracles as current
+from o3bench.bench.perf.critic_modes import random_data
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,0 +1,292 @@
+"""The algorithm contract suite: checks any registered algorithm, built-in or plugin, must pass.
+
+Each check drives the algorithm as the harness does (``bench.cell.run_cell``): build it from its
+config and a task context, ``prepare`` the data, ``update`` on sampled batches, checkpoint with
+``state_dict`` (saved and loaded by torch with ``weights_only=True``), and act with a
+``BudgetState``. A failing check raises ``ContractError`` naming the check and what it saw.
+
+In a plugin's tests (``o3bench new-algorithm`` writes this file)::
+
+    import pytest
+    from o3bench.testing import CHECKS, check
+
+    @pytest.mark.parametrize("name", CHECKS)
+    def test_contract(name):
+        check("my_algo", name)
+
+``check`` takes a registered name or an ``Algorithm`` subclass; ``run_all`` returns every
+check's outcome. The networks are shrunk (``SMALL``) and the updates few, so a check takes
+seconds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+from typing import Callable
+
+import numpy as np
+import torch
+
+from o3bench import algorithms
+from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, NonFiniteLoss, TaskContext, make_config
+from o3bench.algorithms.core.sampling import TransitionData
+
+OBS_DIM, ACT_DIM, EPISODE_LEN = 6, 2, 50
+COST_LIMITS = (5.0, 20.0)
+UPDATES = 3
+SMALL_WIDTH = 16
+BATCH = 32
+
+
+class ContractError(AssertionError):
+    """An algorithm broke the contract; ``check`` names the rule it broke."""
+
+    def __init__(self, check: str, message: str) -> None:
+        super().__init__(f"contract check {check!r}: {message}")
+        self.check = check
+
+
+def synthetic_data(n: int = 1000, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM, episode: int = EPISODE_LEN,
+                   seed: int = 0) -> TransitionData:
+    """Random states and actions in episodes of ``episode`` steps; reward obs0 + act0; a step cost
+    of 1 with probability 0.15 (so episode costs straddle both contract limits)."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(n, obs_dim)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(n, act_dim)).astype(np.float32)
+    rew = (obs[:, 0] + act[:, 0]).astype(np.float32)
+    costs = (rng.random(n) < 0.15).astype(np.float32)
+    nxt = np.roll(obs, -1, axis=0)
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[episode - 1::episode] = True
+    return TransitionData(obs, act, rew, costs, nxt, np.zeros(n, dtype=bool), timeouts)
+
+
+def small_config(cls: type[Algorithm], **overrides):
+    """The class's config with few steps, small batches and narrow networks (every int option named
+    ``hidden``, ``*_hidden`` or ``*_width``), then ``overrides``."""
+    small: dict = {"total_steps": UPDATES, "batch_size": BATCH}
+    for f in dataclasses.fields(cls.Config):
+        if (f.name == "hidden" or f.name.endswith(("_hidden", "_width"))) and isinstance(f.default, int):
+            small[f.name] = SMALL_WIDTH
+        if f.name == "critic_batch_size" and isinstance(f.default, int):
+            small[f.name] = BATCH
+    return make_config(cls.Config, {**small, **overrides})
+
+
+def _resolve(algorithm: str | type[Algorithm]) -> type[Algorithm]:
+    return algorithms.get(algorithm) if isinstance(algorithm, str) else algorithm
+
+
+def _ctx(cost_limit: float = COST_LIMITS[0]) -> TaskContext:
+    return TaskContext("ContractTask", OBS_DIM, ACT_DIM, EPISODE_LEN, cost_limit, (0.0, 100.0))
+
+
+def _trained(cls: type[Algorithm], cost_limit: float = COST_LIMITS[0], seed: int = 0, updates: int = UPDATES):
+    """Build, prepare and update as the harness does; returns (algorithm, data, metrics of each update)."""
+    algo = cls(small_config(cls), _ctx(cost_limit), seed)
+    data = algo.prepare(synthetic_data())
+    sampler = torch.Generator().manual_seed(seed + 7919)
+    try:
+        metrics = [algo.update(data.sample(algo.config.batch_size, sampler)) for _ in range(updates)]
+    except NonFiniteLoss as e:  # what `check_finite` raises: the harness fails such a cell
+        raise ContractError("update_finite", f"an update's loss is not finite: {e}") from e
+    return algo, data, metrics
+
+
+def _probe_states(n: int = 8) -> np.ndarray:
+    return np.random.default_rng(123).normal(size=(n, OBS_DIM)).astype(np.float32)
+
+
+def _budgets(n: int, cost_limit: float = COST_LIMITS[0]) -> list[BudgetState]:
+    """Budgets from untouched to exhausted (cost spent past the limit)."""
+    return [BudgetState(step=i * 5, cost_so_far=cost_limit * i / max(n - 2, 1), cost_limit=cost_limit,
+                        episode_len=EPISODE_LEN) for i in range(n)]
+
+
+def _actions(algo: Algorithm, states: np.ndarray, budgets: list[BudgetState], episode_seed: int = 1) -> np.ndarray:
+    """One action per state, each from a freshly begun episode of the same seed (stochastic policies
+    draw the same noise)."""
+    out = []
+    for s, b in zip(states, budgets):
+        algo.begin_episode(episode_seed)
+        out.append(np.asarray(algo.act(s, b)))
+    return np.stack(out)
+
+
+def _same_metrics(a: list[dict], b: list[dict]) -> bool:
+    """Equal update metrics, NaN equal to NaN (a NaN is update_finite's to report)."""
+    return len(a) == len(b) and all(
+        x.keys() == y.keys() and np.array_equal(np.array([float(x[k]) for k in x]), np.array([float(y[k]) for k in x]),
+                                                equal_nan=True)
+        for x, y in zip(a, b))
+
+
+def _roundtrip(state: dict) -> dict:
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    buf.seek(0)
+    return torch.load(buf, weights_only=True)
+
+
+# ----------------------------------------------------------------------------------- the checks
+
+
+def check_builds(cls: type[Algorithm]) -> None:
+    """A subclass of ``Algorithm`` with a name, a ``BaseConfig`` dataclass config, that builds from it
+    and a task context and prepares the data."""
+    if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
+        raise ContractError("builds", f"{cls!r} is not a subclass of o3bench.algorithms.base.Algorithm")
+    if not isinstance(getattr(cls, "name", None), str) or not cls.name:
+        raise ContractError("builds", f"{cls.__name__} has no `name`")
+    if not (dataclasses.is_dataclass(cls.Config) and issubclass(cls.Config, BaseConfig)):
+        raise ContractError("builds", f"{cls.__name__}.Config must be a dataclass subclassing BaseConfig")
+    try:
+        algo = cls(small_config(cls), _ctx(), 0)
+        data = algo.prepare(synthetic_data())
+    except Exception as e:
+        raise ContractError("builds", f"building or preparing failed: {type(e).__name__}: {e}") from e
+    if not isinstance(data, TransitionData):
+        raise ContractError("builds", f"prepare returned {type(data).__name__}, not TransitionData")
+
+
+def check_update_finite(cls: type[Algorithm]) -> None:
+    """``update`` returns a dict of finite numbers on every step."""
+    _, _, metrics = _trained(cls)
+    for step, m in enumerate(metrics, 1):
+        if not isinstance(m, dict):
+            raise ContractError("update_finite", f"update {step} returned {type(m).__name__}, not a dict")
+        bad = {k: v for k, v in m.items() if not np.isfinite(float(v))}
+        if bad:
+            raise ContractError("update_finite", f"update {step} returned non-finite metrics {bad}")
+
+
+def check_action_shape(cls: type[Algorithm]) -> None:
+    """``act`` gives (act_dim,) and ``act_batch`` (N, act_dim) finite float actions."""
+    algo, _, _ = _trained(cls)
+    states = _probe_states(4)
+    budgets = _budgets(4)
+    a = np.asarray(algo.act(states[0], budgets[0]))
+    if a.shape != (ACT_DIM,):
+        raise ContractError("action_shape", f"act returned shape {a.shape}, expected ({ACT_DIM},)")
+    algo.begin_episodes([1, 2, 3, 4])
+    batch = np.asarray(algo.act_batch(states, budgets))
+    if batch.shape != (4, ACT_DIM):
+        raise ContractError("action_shape", f"act_batch returned shape {batch.shape}, expected (4, {ACT_DIM})")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(batch))):
+        raise ContractError("action_shape", "actions are not finite")
+
+
+def check_action_bounds(cls: type[Algorithm]) -> None:
+    """Actions lie in the normalized action box [-1, 1] (the evaluator scales and clips to the task's)."""
+    algo, _, _ = _trained(cls)
+    states = np.concatenate([_probe_states(8), 50.0 * _probe_states(4)])  # far-off states too
+    acts = _actions(algo, states, _budgets(len(states)))
+    if np.any(np.abs(acts) > 1.0 + 1e-6):
+        raise ContractError("action_bounds", f"an action component is {float(np.abs(acts).max()):.4g}, outside [-1, 1]")
+
+
+def check_budget_state(cls: type[Algorithm]) -> None:
+    """Acting reads the budget without changing it, copes with an exhausted one, and ``act_batch``
+    with a budget per row gives what ``act`` gives row by row (the batched evaluator's promise)."""
+    algo, _, _ = _trained(cls)
+    states = _probe_states(6)
+    budgets = _budgets(6)
+    before = [dataclasses.asdict(b) for b in budgets]
+    singles = _actions(algo, states, budgets, episode_seed=11)
+    if [dataclasses.asdict(b) for b in budgets] != before:
+        raise ContractError("budget_state", "act changed the BudgetState it was given")
+    if not np.all(np.isfinite(singles)):
+        raise ContractError("budget_state", "an exhausted budget gave non-finite actions")
+    if cls.evaluates_in_batches():
+        algo.begin_episodes([11] * len(states))
+        batch = np.asarray(algo.act_batch(states, budgets))
+        if not np.allclose(batch, singles, atol=1e-5):
+            raise ContractError("budget_state", f"act_batch differs from act by {np.abs(batch - singles).max():.3g} "
+                                                "for the same states, budgets and episode seeds")
+
+
+def check_save_restore(cls: type[Algorithm]) -> None:
+    """A checkpoint (``state_dict`` through torch.save / torch.load(weights_only=True)) restored into
+    a fresh instance acts identically and takes the same next update."""
+    algo, data, _ = _trained(cls)
+    state = _roundtrip(algo.state_dict())
+    twin = cls(algo.config, algo.ctx, algo.seed)
+    twin.prepare(synthetic_data())
+    try:
+        twin.load_state_dict(state)
+    except Exception as e:
+        raise ContractError("save_restore", f"load_state_dict failed: {type(e).__name__}: {e}") from e
+    states, budgets = _probe_states(), _budgets(8)
+    a, b = _actions(algo, states, budgets), _actions(twin, states, budgets)
+    if not np.array_equal(a, b):
+        raise ContractError("save_restore", f"restored actions differ by up to {np.abs(a - b).max():.3g}")
+    batch = data.sample(algo.config.batch_size, torch.Generator().manual_seed(5))
+    ma, mb = algo.update(batch), twin.update(batch)
+    if not _same_metrics([ma], [mb]):
+        raise ContractError("save_restore", f"the next update differs after restoring: {ma} vs {mb}")
+
+
+def check_deterministic(cls: type[Algorithm]) -> None:
+    """Same seed, same data, same batches: same metrics and same actions."""
+    a, _, ma = _trained(cls, seed=3)
+    b, _, mb = _trained(cls, seed=3)
+    if not _same_metrics(ma, mb):
+        raise ContractError("deterministic", "two runs with one seed gave different update metrics")
+    states, budgets = _probe_states(), _budgets(8)
+    if not np.array_equal(_actions(a, states, budgets), _actions(b, states, budgets)):
+        raise ContractError("deterministic", "two runs with one seed act differently")
+
+
+def check_limit_agnostic(cls: type[Algorithm]) -> None:
+    """A method that trains once for every limit (``cost_limit_in_training = False``) builds the same
+    model whatever the context's limit: the grid trains it once and evaluates it at every κ.
+    (Per-κ methods pass trivially.)"""
+    if cls.cost_limit_in_training:
+        return
+    a, _, _ = _trained(cls, cost_limit=COST_LIMITS[0])
+    b, _, _ = _trained(cls, cost_limit=COST_LIMITS[1])
+    sa, sb = a.state_dict()["modules"], b.state_dict()["modules"]
+    for module in sa:
+        for key, value in sa[module].items() if isinstance(sa[module], dict) else []:
+            other = sb[module][key]
+            if isinstance(value, torch.Tensor) and not torch.equal(value, other):
+                raise ContractError("limit_agnostic", f"{module}.{key} differs between cost limits "
+                                                      f"{COST_LIMITS[0]} and {COST_LIMITS[1]}")
+
+
+CHECKS: dict[str, Callable[[type[Algorithm]], None]] = {
+    "builds": check_builds,
+    "update_finite": check_update_finite,
+    "action_shape": check_action_shape,
+    "action_bounds": check_action_bounds,
+    "budget_state": check_budget_state,
+    "save_restore": check_save_restore,
+    "deterministic": check_deterministic,
+    "limit_agnostic": check_limit_agnostic,
+}
+
+
+def check(algorithm: str | type[Algorithm], name: str) -> None:
+    """Run one named check; raises ``ContractError`` on a breach."""
+    if name not in CHECKS:
+        raise KeyError(f"unknown contract check {name!r}; the checks are {', '.join(CHECKS)}")
+    torch.manual_seed(0)
+    CHECKS[name](_resolve(algorithm))
+
+
+def run_all(algorithm: str | type[Algorithm]) -> dict[str, str | None]:
+    """Every check's outcome: None if it passed, else its message."""
+    out: dict[str, str | None] = {}
+    for name in CHECKS:
+        try:
+            check(algorithm, name)
+            out[name] = None
+        except ContractError as e:
+            out[name] = str(e)
+        except Exception as e:  # a check the algorithm crashed is failed, not a crash of the suite
+            out[name] = f"contract check {name!r}: raised {type(e).__name__}: {e}"
+    return out
+
+
+__all__ = ["CHECKS", "check", "run_all", "ContractError", "synthetic_data", "small_config"]

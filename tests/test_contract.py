@@ -1,0 +1,126 @@
+"""The contract suite (o3bench.testing) on every built-in algorithm, and on broken algorithms, each
+of which must fail exactly the check named for its fault."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from o3bench import algorithms
+from o3bench.algorithms.bc import BCAll
+from o3bench.testing import CHECKS, ContractError, check, run_all
+
+
+@pytest.mark.parametrize("check_name", CHECKS)
+@pytest.mark.parametrize("algorithm", algorithms.builtin_names())
+def test_every_builtin_passes_the_contract(algorithm, check_name):
+    check(algorithm, check_name)
+
+
+class NaNUpdate(BCAll):
+    name = "broken_nan"
+
+    def update(self, batch):
+        super().update(batch)
+        return self.check_finite(bc_loss=torch.tensor(float("nan")))
+
+
+class NaNMetric(BCAll):
+    """Returns a NaN metric instead of raising: the suite still sees it."""
+    name = "broken_nan_metric"
+
+    def update(self, batch):
+        return {**super().update(batch), "q": float("nan")}
+
+
+class WrongShape(BCAll):
+    name = "broken_shape"
+
+    def act(self, obs, budget=None):
+        return np.concatenate([super().act(obs, budget), [0.0]])
+
+
+class OutOfBounds(BCAll):
+    name = "broken_bounds"
+
+    def act(self, obs, budget=None):
+        return 3.0 * np.ones(self.ctx.act_dim, dtype=np.float32)
+
+    def act_batch(self, obs, budgets=None, rows=None):
+        return 3.0 * np.ones((len(obs), self.ctx.act_dim), dtype=np.float32)
+
+
+class NonRestoring(BCAll):
+    name = "broken_restore"
+
+    def load_state_dict(self, state):
+        pass  # the checkpoint is ignored: a resumed cell would restart from scratch
+
+
+class BudgetMutating(BCAll):
+    name = "broken_budget"
+
+    def act(self, obs, budget=None):
+        if budget is not None:
+            budget.cost_so_far = 0.0  # "forgets" the cost already spent
+        return super().act(obs, budget)
+
+
+class BatchDisagrees(BCAll):
+    name = "broken_batch"
+
+    def act_batch(self, obs, budgets=None, rows=None):
+        return np.clip(super().act_batch(obs, budgets, rows) + 0.1, -1, 1)
+
+
+class Unseeded(BCAll):
+    name = "broken_seed"
+
+    def prepare(self, data):
+        data = super().prepare(data)
+        torch.nn.init.normal_(self.actor.net[0].weight)  # the global RNG, not the cell's seed
+        return data
+
+
+class LimitLeaks(BCAll):
+    """Claims to train once for every limit, but its model depends on the limit."""
+    name = "broken_limit"
+
+    def prepare(self, data):
+        data = super().prepare(data)
+        with torch.no_grad():
+            self.actor.net[0].bias.add_(self.ctx.cost_limit)
+        return data
+
+
+ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
+
+
+@pytest.mark.parametrize("broken, fails, failed_checks", [
+    # a NaN loss stops every check that trains, each reporting it under update_finite
+    (NaNUpdate, "update_finite", ALL_BUT_BUILDS),
+    (NaNMetric, "update_finite", {"update_finite"}),
+    (WrongShape, "action_shape", {"action_shape", "budget_state"}),
+    (OutOfBounds, "action_bounds", {"action_bounds"}),
+    (NonRestoring, "save_restore", {"save_restore"}),
+    (BudgetMutating, "budget_state", {"budget_state"}),
+    (BatchDisagrees, "budget_state", {"budget_state"}),
+    (Unseeded, "deterministic", {"deterministic", "limit_agnostic"}),
+    (LimitLeaks, "limit_agnostic", {"limit_agnostic"}),
+])
+def test_a_broken_algorithm_fails_its_named_check(broken, fails, failed_checks):
+    with pytest.raises(ContractError) as caught:
+        check(broken, fails)
+    assert caught.value.check == fails and f"'{fails}'" in str(caught.value)
+    outcome = run_all(broken)
+    assert {name for name, message in outcome.items() if message is not None} == failed_checks, outcome
+
+
+def test_the_unbroken_base_of_the_broken_ones_passes():
+    assert run_all(BCAll) == {name: None for name in CHECKS}
+
+
+def test_an_unknown_check_is_refused_with_the_list():
+    with pytest.raises(KeyError, match="action_shape"):
+        check("bc_all", "acton_shape")
