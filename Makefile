@@ -5,11 +5,13 @@ VENV ?= .venv
 # The CPU build of torch 2.13.0 lies on disk on the project's machines; elsewhere pip fetches
 # the platform's normal build. Override with `make TORCH=torch` to take any release.
 TORCH ?= torch==2.13.0
+# The behaviour zoo's weights: one data package per task suite, built from tasks/zoo/packages/.
+ZOO_PACKAGES = tasks/zoo/packages/bullet tasks/zoo/packages/velocity tasks/zoo/packages/circle
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml setup.py $(addsuffix /pyproject.toml,$(ZOO_PACKAGES))
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q "$(TORCH)"
-	$(VENV)/bin/pip install -q -e ".[dev,torchrl,minari]"
+	$(VENV)/bin/pip install -q -e ".[dev,torchrl,minari]" $(addprefix ./,$(ZOO_PACKAGES))
 	touch $@
 
 .PHONY: install run test

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-import tasks
-from tasks import zoo
-from tasks.datasets.io import data_dir, dsrl_dirs, load_dataset, write_dataset
-from tasks.datasets.schema import Dataset, DatasetError
+from o3bench import tasks
+from o3bench.tasks import zoo, zoo_data
+from o3bench.tasks.datasets.io import data_dir, dsrl_dirs, load_dataset, write_dataset
+from o3bench.tasks.datasets.schema import Dataset, DatasetError
 
 # Bumped whenever the rollout or filter changes what a build writes, so cached builds of an older
 # builder are rebuilt. 2: actions clipped to the task's action box (Humanoid's +-0.4), not +-1.
@@ -99,9 +99,10 @@ def manifest_sha256(manifest: dict) -> str:
     return hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
 
 
-def is_current_build(path: Path, task_id: str, zoo_dir: Path = zoo.ZOO_DIR) -> bool:
+def is_current_build(path: Path, task_id: str, zoo_dir: Path | None = None) -> bool:
     """Whether a built file came from this builder version and from the zoo as it stands (a member
-    added or extended since, or a changed builder, makes the cached build stale)."""
+    added or extended since, or a changed builder, makes the cached build stale). ``zoo_dir``: the
+    installed zoo (``zoo_data.zoo_dir``) unless given."""
     import h5py
 
     try:
@@ -113,7 +114,7 @@ def is_current_build(path: Path, task_id: str, zoo_dir: Path = zoo.ZOO_DIR) -> b
     if version != BUILDER_VERSION:
         return False
     try:
-        return recorded == manifest_sha256(zoo.load_manifest(task_id, zoo_dir))
+        return recorded == manifest_sha256(zoo.load_manifest(task_id, zoo_dir or zoo_data.zoo_dir(task_id)))
     except FileNotFoundError:
         return True  # no zoo here to rebuild from: keep the file
 
@@ -123,12 +124,14 @@ def dataset_path(task_id: str, profile: str, seed: int) -> Path:
 
 
 def build(task_id: str, profile: str = "quick", seed: int = 0, out: Path | None = None,
-          zoo_dir: Path = zoo.ZOO_DIR, progress=None) -> Path:
-    """Build the dataset of a task; same seed and machine give the same file."""
+          zoo_dir: Path | None = None, progress=None) -> Path:
+    """Build the dataset of a task; same seed and machine give the same file. ``zoo_dir``: where the
+    behaviour zoo lies, by default its installed data package (``zoo_data.zoo_dir``, hash-checked)."""
     spec = tasks.get(task_id)
     if profile not in PROFILES:
         raise ValueError(f"unknown dataset profile {profile!r}; choose one of {', '.join(PROFILES)}")
     prof = PROFILES[profile]
+    zoo_dir = zoo_dir or zoo_data.zoo_dir(spec.id)
     manifest = zoo.load_manifest(spec.id, zoo_dir)
     policies = zoo.load_zoo(spec.id, zoo_dir, manifest)
     target = prof.n_traj or spec.dsrl_n_traj or NO_DSRL_FILE_N_TRAJ
