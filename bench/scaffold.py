@@ -127,7 +127,7 @@ An algorithm plugin for [o3bench](https://pypi.org/project/o3bench/): `$name`.
 
     pip install -e .                                  # registers the entry point
     o3bench algorithms                                # lists $name (plugin)
-    o3bench run --suite quick --algorithms $name,bc_all --store runs/$name.sqlite
+    o3bench run --suite quick --algorithms $name,bc_all --steps 2000 --store runs/$name.sqlite
     o3bench leaderboard --store runs/$name.sqlite
     python -m pytest                                  # o3bench's contract suite on $name
 

@@ -54,14 +54,38 @@ class Suite:
         return name, dict(self.algorithm_config.get(name, {})), None
 
 
+SUITE_ENTRY_POINTS = "o3bench.suites"
+
+
+def plugin_suites() -> dict[str, Path]:
+    """Suites of installed packages: each entry point of the ``o3bench.suites`` group names a
+    folder of suite files (``pkg:SUITES_DIR``, a path); a built-in name is never shadowed, and an
+    entry point that fails to load is skipped (``o3bench algorithms`` reports broken algorithm
+    plugins; a broken suite plugin just contributes no suite)."""
+    from importlib.metadata import entry_points
+
+    found: dict[str, Path] = {}
+    for ep in entry_points(group=SUITE_ENTRY_POINTS):
+        try:
+            folder = Path(ep.load())
+        except Exception:  # noqa: BLE001  (a plugin's fault must not stop a run of built-in suites)
+            continue
+        for p in sorted(folder.glob("*.toml")):
+            if not (SUITE_DIR / p.name).exists():
+                found.setdefault(p.stem, p)
+    return found
+
+
 def available() -> list[str]:
-    return sorted(p.stem for p in SUITE_DIR.glob("*.toml"))
+    return sorted({p.stem for p in SUITE_DIR.glob("*.toml")} | set(plugin_suites()))
 
 
 def load(name_or_path: str) -> Suite:
     path = Path(name_or_path)
     if not path.suffix:
         path = SUITE_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            path = plugin_suites().get(name_or_path, path)
     if not path.exists():
         from o3bench.tasks.spec import closest
 

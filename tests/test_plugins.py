@@ -106,11 +106,11 @@ def test_a_plugin_runs_in_a_grid_and_reaches_the_leaderboard(installed_plugin, t
     assert not (tmp_path / "other.sqlite").exists()
 
 
-def _fake_distribution(site: Path, dist: str, entry_points: dict[str, str]) -> None:
+def _fake_distribution(site: Path, dist: str, entry_points: dict[str, str], group: str = "o3bench.algorithms") -> None:
     info = site / f"{dist}-0.1.dist-info"
     info.mkdir(parents=True)
     (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: 0.1\n")
-    lines = ["[o3bench.algorithms]"] + [f"{k} = {v}" for k, v in entry_points.items()]
+    lines = [f"[{group}]"] + [f"{k} = {v}" for k, v in entry_points.items()]
     (info / "entry_points.txt").write_text("\n".join(lines) + "\n")
 
 
@@ -144,3 +144,21 @@ def test_broken_plugins_are_named_and_break_nothing_else(tmp_path, monkeypatch, 
         algorithms.get("crashing_one")
     with pytest.raises(algorithms.UnknownAlgorithmError, match="did you mean 'good_one'"):
         algorithms.get("good_on")
+
+
+def test_a_package_can_ship_suites(tmp_path, monkeypatch):
+    from o3bench.bench import suites
+
+    site = tmp_path / "site"
+    folder = site / "suite_plugin" / "suites"
+    folder.mkdir(parents=True)
+    (site / "suite_plugin" / "__init__.py").write_text(
+        "from pathlib import Path\nSUITES = Path(__file__).parent / 'suites'\n")
+    (folder / "my-grid.toml").write_text('tasks = ["BallRun"]\nalgorithms = ["bc_all"]\ncost_limits = [10]\nseeds = [1]\n')
+    (folder / "quick.toml").write_text('tasks = ["BallRun"]\nalgorithms = ["bc_all"]\ncost_limits = [99]\nseeds = [1]\n')
+    _fake_distribution(site, "suiteplugin", {"mine": "suite_plugin:SUITES", "gone": "nowhere:SUITES"},
+                       group="o3bench.suites")
+    monkeypatch.syspath_prepend(str(site))
+    assert "my-grid" in suites.available() and "quick" in suites.available()
+    assert suites.load("my-grid").cost_limits == [10.0]
+    assert suites.load("quick").cost_limits != [99.0]  # a plugin never shadows a built-in suite
