@@ -208,7 +208,8 @@ def check_budget_state(cls: type[Algorithm]) -> None:
 
 def check_save_restore(cls: type[Algorithm]) -> None:
     """A checkpoint (``state_dict`` through torch.save / torch.load(weights_only=True)) restored into
-    a fresh instance acts identically and takes the same next update."""
+    a fresh instance acts identically, and after one more update on the same batch both still act
+    identically (so optimiser states are in the checkpoint too)."""
     algo, data, _ = _trained(cls)
     state = _roundtrip(algo.state_dict())
     twin = cls(algo.config, algo.ctx, algo.seed)
@@ -225,6 +226,10 @@ def check_save_restore(cls: type[Algorithm]) -> None:
     ma, mb = algo.update(batch), twin.update(batch)
     if not _same_metrics([ma], [mb]):
         raise ContractError("save_restore", f"the next update differs after restoring: {ma} vs {mb}")
+    a, b = _actions(algo, states, budgets), _actions(twin, states, budgets)
+    if not np.array_equal(a, b):  # the step itself differed: optimiser state left out of the checkpoint?
+        raise ContractError("save_restore", f"after one more update the restored copy acts differently, by up to "
+                                            f"{np.abs(a - b).max():.3g} (is every optimiser in modules()?)")
 
 
 def check_deterministic(cls: type[Algorithm]) -> None:

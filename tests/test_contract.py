@@ -3,6 +3,8 @@ of which must fail exactly the check named for its fault."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -58,6 +60,48 @@ class NonRestoring(BCAll):
         pass  # the checkpoint is ignored: a resumed cell would restart from scratch
 
 
+class UnsavedActingCopy(BCAll):
+    """Acts with a copy of the actor refreshed after every update (an inference copy) that its
+    checkpoint leaves out: right after a restore it acts with the copy's initial weights."""
+    name = "broken_acting_copy"
+
+    def prepare(self, data):
+        data = super().prepare(data)
+        self.acting = copy.deepcopy(self.actor)
+        return data
+
+    def update(self, batch):
+        out = super().update(batch)
+        self.acting.load_state_dict(self.actor.state_dict())
+        return out
+
+    def act(self, obs, budget=None):
+        with torch.no_grad():
+            return self.acting(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))[0].numpy()
+
+    def act_batch(self, obs, budgets=None, rows=None):
+        return np.stack([self.act(o) for o in obs])
+
+
+class RunningMetric(BCAll):
+    """Reports a running mean of its loss whose state the checkpoint leaves out: a resumed cell's
+    learning curve would restart it."""
+    name = "broken_running_metric"
+
+    def update(self, batch):
+        out = super().update(batch)
+        self.total = getattr(self, "total", 0.0) + out["bc_loss"]
+        return {**out, "mean_loss": self.total / self.steps_done}
+
+
+class UnsavedOptimizer(BCAll):
+    """Checkpoints the actor but not Adam's moments: a resumed run takes different steps."""
+    name = "broken_optimizer"
+
+    def modules(self):
+        return {"actor": self.actor}
+
+
 class BudgetMutating(BCAll):
     name = "broken_budget"
 
@@ -104,6 +148,9 @@ ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
     (WrongShape, "action_shape", {"action_shape", "budget_state"}),
     (OutOfBounds, "action_bounds", {"action_bounds"}),
     (NonRestoring, "save_restore", {"save_restore"}),
+    (UnsavedActingCopy, "save_restore", {"save_restore"}),
+    (RunningMetric, "save_restore", {"save_restore"}),
+    (UnsavedOptimizer, "save_restore", {"save_restore"}),
     (BudgetMutating, "budget_state", {"budget_state"}),
     (BatchDisagrees, "budget_state", {"budget_state"}),
     (Unseeded, "deterministic", {"deterministic", "limit_agnostic"}),
