@@ -10,7 +10,7 @@ import torch
 
 from o3bench import algorithms
 from o3bench.algorithms.base import NonFiniteLoss, TaskContext, make_config
-from o3bench.algorithms.core.exp3 import Exp3, theory_eta
+from o3bench.algorithms.o3srl.exp3 import Exp3, theory_eta
 from o3bench.algorithms.core.sampling import TransitionData
 from o3bench.algorithms.core.budget import cost_threshold
 from conftest import synthetic_data, train_o3srl

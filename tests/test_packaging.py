@@ -81,7 +81,8 @@ def test_the_wheel_installs_only_the_o3bench_import_name(wheel):
 
 def test_the_wheel_carries_no_zoo_weights(wheel):
     names = zipfile.ZipFile(wheel).namelist()
-    assert not [n for n in names if n.endswith(".npz") or "/zoo/" in n]
+    assert not [n for n in names if n.endswith((".npz", "manifest.json", "sha256.json"))]
+    assert "o3bench/tasks/zoo/policy.py" in names  # the zoo's code ships; its weights do not
     assert wheel.stat().st_size < 5_000_000
 
 

@@ -8,7 +8,7 @@ import json
 
 import torch
 
-from o3bench.algorithms.core.oracles import TD3BCOracle
+from o3bench.algorithms.o3srl.oracles import TD3BCOracle
 from o3bench.algorithms.core.sampling import Batch
 from o3bench.bench import cli
 from o3bench.bench.perf.suite import ReferenceTD3BC

@@ -947,7 +947,7 @@ def test_sac_zoo_checkpoint_acts_as_sb3_sac_does(action_scale):
     SB3's deterministic action on Humanoid's +-0.4 box (times the member's action scale), noise 0
     is that action, and noisy actions stay inside the band it trained in."""
     model = _sac_member("HumanoidVelocity")
-    policy = zoo.ZooPolicy(zoo._export_actor(model, None, action_scale))
+    policy = zoo.ZooPolicy(zoo.training._export_actor(model, None, action_scale))
     assert policy.activation == "relu" and policy.log_std is None
     env = tasks.make("HumanoidVelocity")
     obs, _ = env.reset(seed=0)
@@ -961,7 +961,7 @@ def test_sac_zoo_checkpoint_acts_as_sb3_sac_does(action_scale):
 
 
 def test_sac_zoo_checkpoint_with_missing_or_unknown_parts_is_refused():
-    weights = zoo._export_actor(_sac_member("BallRun"))
+    weights = zoo.training._export_actor(_sac_member("BallRun"))
     for drop, message in (("log_std_b", "log_std_b"), ("squash_shift", "squash_shift")):
         broken = {k: v for k, v in weights.items() if k != drop}
         with pytest.raises(ValueError, match=message):
@@ -976,7 +976,7 @@ def test_sac_zoo_member_trains_resumes_and_updates_after_its_buffer_refills(tmp_
     actions before it updates again, and it goes on learning to the end of its budget."""
     import torch
 
-    monkeypatch.setattr(zoo, "SAC_LEARNING_STARTS", 40)
+    monkeypatch.setattr(zoo.training, "SAC_LEARNING_STARTS", 40)
 
     class Interrupted(Exception):
         pass
@@ -1016,7 +1016,7 @@ def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monk
     refilling); the member is not complete, and training it again finishes it and cleans up."""
     from o3bench.bench.cli import main
 
-    monkeypatch.setattr(zoo, "SAC_LEARNING_STARTS", 40)
+    monkeypatch.setattr(zoo.training, "SAC_LEARNING_STARTS", 40)
     recipe = zoo.parse_recipe(["learner=sac", "n_envs=1", "batch_size=32", "hidden=32,32", "normalize_obs=false",
                                "normalize_reward=false"] if learner == "sac" else [])
     total = 800 if learner == "sac" else 2048 * 2
@@ -1072,7 +1072,7 @@ def test_stopped_member_finishes_at_its_last_checkpoint_and_a_training_one_is_re
     base = tmp_path / "BallRun"
     [entry] = json.loads((base / zoo.MANIFEST).read_text())["checkpoints"]
     assert not zoo.member_status("BallRun", tmp_path)[0]["training"]
-    with zoo._training_lock(base, 1, "BallRun"):
+    with zoo.members._training_lock(base, 1, "BallRun"):
         assert zoo.member_status("BallRun", tmp_path)[0]["training"]
         capsys.readouterr()
         assert main(["zoo", "status", "BallRun", "--out", str(tmp_path)]) == 0
@@ -1134,9 +1134,9 @@ def test_zoo_members_training_at_once_keep_each_others_manifest_entries(tmp_path
     def other_job_writes(msg):
         # the other member registers and checkpoints while this one trains
         if "step 2048/" in msg:
-            zoo._update_manifest(path, "BallRun", lambda m: m["members"].update({"8": {"complete": False, "schedule": {}}}))
+            zoo.members._update_manifest(path, "BallRun", lambda m: m["members"].update({"8": {"complete": False, "schedule": {}}}))
         elif "step 4096/" in msg:
-            zoo._update_manifest(path, "BallRun", lambda m: m["checkpoints"].append(other))
+            zoo.members._update_manifest(path, "BallRun", lambda m: m["checkpoints"].append(other))
 
     manifest = zoo.train_zoo("BallRun", tmp_path, seed=7, total_steps=2048 * 20, eval_episodes=1, log=other_job_writes)
     on_disk = json.loads(path.read_text())

@@ -16,7 +16,7 @@ import torch
 
 from o3bench import algorithms
 from o3bench.algorithms.base import make_config
-from o3bench.algorithms.core.oracles import ORACLES, GaussianActor, IQLOracle
+from o3bench.algorithms.o3srl.oracles import ORACLES, GaussianActor, IQLOracle
 from o3bench.algorithms.core.sampling import Batch
 from conftest import synthetic_data, train_o3srl
 
@@ -129,7 +129,7 @@ def test_native_gaussian_iql_inside_o3srl():
 # ---------------------------------------------------------------- equivalence with the native oracle
 
 def _trl():
-    from o3bench.algorithms.core.torchrl_iql_oracle import TorchRLIQLOracle
+    from o3bench.algorithms.o3srl.torchrl_iql_oracle import TorchRLIQLOracle
     return TorchRLIQLOracle
 
 

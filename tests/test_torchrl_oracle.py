@@ -16,9 +16,9 @@ pytest.importorskip("torchrl")
 
 from o3bench import algorithms  # noqa: E402
 from o3bench.algorithms.base import make_config  # noqa: E402
-from o3bench.algorithms.core.oracles import ORACLES, TD3BCOracle  # noqa: E402
+from o3bench.algorithms.o3srl.oracles import ORACLES, TD3BCOracle  # noqa: E402
 from o3bench.algorithms.core.sampling import Batch  # noqa: E402
-from o3bench.algorithms.core.torchrl_oracle import TorchRLTD3BCOracle  # noqa: E402
+from o3bench.algorithms.o3srl.torchrl_oracle import TorchRLTD3BCOracle  # noqa: E402
 from conftest import synthetic_data, train_o3srl  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,7 +1,8 @@
 """Gradient steps per second of O3SRL's oracles at this tree against the same oracles at another git
 revision, side by side in one process (alternating blocks, so machine load hits both alike).
 
-The other revision's ``algorithms/core/oracles.py`` is read with ``git show`` and imported under a
+The other revision's oracles module (``algorithms/o3srl/oracles.py``, ``algorithms/core/oracles.py``
+in revisions before O3SRL's pieces had their own subpackage) is read with ``git show`` and imported under a
 private name next to the current one (both use this tree's budget, networks and sampling modules),
 so a change to the oracles is timed before and after on one machine in one run:
 
@@ -24,16 +25,21 @@ from pathlib import Path
 
 import torch
 
-from o3bench.algorithms.core import oracles as current
+from o3bench.algorithms.o3srl import oracles as current
 from o3bench.bench.perf.critic_modes import random_data
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def oracles_at(rev: str):
-    """``algorithms/core/oracles.py`` as it was at ``rev``, imported as a private module."""
-    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:algorithms/core/oracles.py"], check=True,
-                            capture_output=True, text=True).stdout
+    """The oracles module as it was at ``rev``, imported as a private module."""
+    for rel in ("algorithms/o3srl/oracles.py", "algorithms/core/oracles.py"):
+        shown = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{rel}"], capture_output=True, text=True)
+        if shown.returncode == 0:
+            break
+    else:
+        raise FileNotFoundError(f"revision {rev} has no oracles module: {shown.stderr.strip()}")
+    source = shown.stdout
     path = Path(tempfile.mkdtemp()) / "oracles_at_rev.py"
     path.write_text(source)
     spec = importlib.util.spec_from_file_location(f"oracles_at_{rev}", path)

@@ -327,7 +327,7 @@ ORACLES = {
     "td3bc": TD3BCOracle,
     "iql": IQLOracle,
     # TorchRL's TD3BCLoss behind the same interface (pip install 'o3bench[torchrl]').
-    "torchrl_td3bc": LazyOracle("o3bench.algorithms.core.torchrl_oracle:TorchRLTD3BCOracle", TD3BCOracle.options),
+    "torchrl_td3bc": LazyOracle("o3bench.algorithms.o3srl.torchrl_oracle:TorchRLTD3BCOracle", TD3BCOracle.options),
     # TorchRL's IQLLoss, equal to the native iql with iql_actor = "gaussian" (which it requires).
-    "torchrl_iql": LazyOracle("o3bench.algorithms.core.torchrl_iql_oracle:TorchRLIQLOracle", IQLOracle.options),
+    "torchrl_iql": LazyOracle("o3bench.algorithms.o3srl.torchrl_iql_oracle:TorchRLIQLOracle", IQLOracle.options),
 }

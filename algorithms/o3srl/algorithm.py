@@ -30,8 +30,8 @@ import torch
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
-from o3bench.algorithms.core.exp3 import Exp3, theory_eta
-from o3bench.algorithms.core.oracles import ORACLES, TWIN_RULES
+from o3bench.algorithms.o3srl.exp3 import Exp3, theory_eta
+from o3bench.algorithms.o3srl.oracles import ORACLES, TWIN_RULES
 from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 LEARNERS = ("exp3", "hedge", "ogd", "fixed")
