@@ -27,6 +27,7 @@ import algorithms
 import tasks
 from algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
 from algorithms.core.sampling import TransitionData
+from bench.curves import CurveRecorder, resolve_every
 from bench.evaluate import EVAL_BATCH, evaluate
 from bench.provenance import environment
 from tasks.datasets import filters as dataset_filters
@@ -35,7 +36,9 @@ from tasks.datasets.io import file_sha256, load_dataset
 
 # 2: O3SRL's oracle critics are one CriticEnsemble (format 1 held a TwinQ per critic).
 # 3: a checkpoint names the training it holds and carries a digest of its contents.
-CHECKPOINT_FORMAT = 3
+# 4: it carries the learning curve so far (``curves``). Format 3 still resumes, its curve starting there.
+CHECKPOINT_FORMAT = 4
+READABLE_FORMATS = (3, 4)
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,9 @@ class Cell:
     checkpoint_every: int = 1000
     variant: str | None = None  # the suite's name for this algorithm + config (e.g. "lambda_arm_2")
     dataset_filters: dict = field(default_factory=dict, hash=False, compare=False)  # DSRL filters by name
+    # Learning-curve interval in gradient steps; 0: about 100 points per training (bench.curves).
+    # Like checkpoint_every it changes no number, so it is no part of the key.
+    metrics_every: int = 0
 
     @property
     def name(self) -> str:
@@ -172,9 +178,10 @@ def read_checkpoint(path: Path, mmap: bool = False) -> dict:
         state = torch.load(path, weights_only=True, mmap=mmap, map_location="cpu")  # written on any device
     except Exception as e:  # truncated, foreign, or a pickle that asks for code
         raise CheckpointError(f"not readable as a checkpoint ({type(e).__name__}: {str(e)[:300]})") from e
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(state, dict) or state.get("format") not in READABLE_FORMATS:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise CheckpointError(f"not an o3bench checkpoint of format {CHECKPOINT_FORMAT} (found format {found})")
+        raise CheckpointError(f"not an o3bench checkpoint of format {' or '.join(map(str, READABLE_FORMATS))} "
+                              f"(found format {found})")
     if state.get("training") != path.name:
         raise CheckpointError(f"written for the training {state.get('training')!r}, not for this file's name")
     if state.get("digest") != checkpoint_digest(state):
@@ -190,11 +197,13 @@ def checkpoint_is_final(path: Path) -> bool:
         return False
 
 
-def _save_checkpoint(path: Path, algo, sampler: torch.Generator, step: int, final: bool) -> None:
+def _save_checkpoint(path: Path, algo, sampler: torch.Generator, step: int, final: bool,
+                     curves: CurveRecorder | None = None) -> None:
     """Write whole, then move into place: a kill mid-write leaves the previous checkpoint. The
     temporary name is the writer's own, so two writers never write into one file."""
     state = {"format": CHECKPOINT_FORMAT, "training": path.name, "algorithm": algo.state_dict(),
-             "sampler": sampler.get_state(), "step": step, "final": final}
+             "sampler": sampler.get_state(), "step": step, "final": final,
+             "curves": curves.state() if curves is not None else None}
     state["digest"] = checkpoint_digest(state)
     tmp = path.with_name(f"{path.name}.{os.getpid()}.partial")
     try:
@@ -295,6 +304,33 @@ def _resume(algo, sampler: torch.Generator, state: dict, ckpt: Path, log, evalua
         return False
 
 
+def _curve_recorder(state: dict | None, cell: Cell, total_steps: int) -> CurveRecorder:
+    """The checkpoint's curve where it has one (a resumed training keeps its interval and its points
+    so far), else a fresh one at the cell's interval (a format-3 checkpoint's curve starts there)."""
+    if state is not None and state.get("curves") is not None:
+        return CurveRecorder.from_state(state["curves"])
+    return CurveRecorder(resolve_every(cell.metrics_every, total_steps))
+
+
+def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, step: int, curves: CurveRecorder,
+           show_progress: bool, parent_pid: int | None) -> int:
+    """Gradient steps from ``step`` to ``cfg.total_steps``, checkpointing on the way; returns the step reached."""
+    with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
+              leave=False, dynamic_ncols=True) as bar:
+        while step < cfg.total_steps:
+            metrics = algo.update(data.sample(cfg.batch_size, sampler))
+            step += 1
+            curves.add(step, metrics)
+            if step % 100 == 0:
+                bar.update(100)
+                bar.set_postfix({k: f"{v:.3g}" for k, v in list(metrics.items())[:3]}, refresh=False)
+                if parent_pid is not None and os.getppid() != parent_pid:
+                    raise SystemExit("driver process is gone")
+            if step % cell.checkpoint_every == 0 and step < cfg.total_steps:
+                _save_checkpoint(ckpt, algo, sampler, step, final=False, curves=curves)
+    return step
+
+
 def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
              log=print, evaluate_only: bool = False, eval_batch: int = EVAL_BATCH, device: str = "cpu") -> dict:
     """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why.
@@ -350,6 +386,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
             if on_device:
                 algo.to(device)  # the checkpoint's other tensors (data statistics) too
             step = resumed_from = int(state["step"])
+            curves = _curve_recorder(state, cell, cfg.total_steps)
             train_seconds = 0.0
         else:
             with training_lock(ckpt, log):
@@ -361,22 +398,12 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
                     algo.to(device)  # the checkpoint's other tensors (data statistics) too
                 step = int(state["step"]) if state is not None else 0
                 resumed_from = step
+                curves = _curve_recorder(state, cell, cfg.total_steps)
                 t_train = time.time()
-                with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
-                          leave=False, dynamic_ncols=True) as bar:
-                    while step < cfg.total_steps:
-                        metrics = algo.update(data.sample(cfg.batch_size, sampler))
-                        step += 1
-                        if step % 100 == 0:
-                            bar.update(100)
-                            bar.set_postfix({k: f"{v:.3g}" for k, v in list(metrics.items())[:3]}, refresh=False)
-                            if parent_pid is not None and os.getppid() != parent_pid:
-                                raise SystemExit("driver process is gone")
-                        if step % cell.checkpoint_every == 0 and step < cfg.total_steps:
-                            _save_checkpoint(ckpt, algo, sampler, step, final=False)
+                step = _train(algo, data, sampler, cfg, cell, ckpt, step, curves, show_progress, parent_pid)
                 train_seconds = time.time() - t_train
                 if resumed_from < cfg.total_steps:
-                    _save_checkpoint(ckpt, algo, sampler, step, final=True)
+                    _save_checkpoint(ckpt, algo, sampler, step, final=True, curves=curves)
         evaluation = evaluate(algo, spec.id, float(cell.cost_limit), cell.episodes, cell.seed, eval_batch)
         trained = step - resumed_from
         record.update(
@@ -387,6 +414,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
             # Which training this record evaluates: the checkpoint, whether this run trained it (else it
             # only evaluated a final checkpoint), and whether the training is shared by every limit.
             training={"checkpoint": ckpt.name, "trained": trained > 0, "shared": not cell.limit_in_training()},
+            curves=curves.curves(),  # the training's, also where this cell only evaluated its final checkpoint
         )
         record["run"] = {"gradient_steps": step, "steps_this_run": trained, "train_seconds": round(train_seconds, 3),
                          "steps_per_s": round(trained / train_seconds, 2) if trained and train_seconds > 0 else None}

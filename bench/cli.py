@@ -142,7 +142,8 @@ def build_cells(args) -> list:
                     tid = tasks.get(t).id
                     data = source.get(tid, "quick") if isinstance(source, dict) else source
                     cells.append(Cell(algo, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
-                                      suite.name, suite.checkpoint_every, variant, dict(suite.dataset_filters)))
+                                      suite.name, suite.checkpoint_every, variant, dict(suite.dataset_filters),
+                                      metrics_every=suite.metrics_every))
     for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
         try:
             c.resolved_config()  # bad options fail now, before anything runs
@@ -377,14 +378,23 @@ def cmd_leaderboard(args) -> int:
         records += external.store_records(store.db)
     bootstrap = None
     if args.aggregates:
-        if args.format not in ("md", "html", "all"):
-            raise UsageError("--aggregates adds a Markdown or HTML section: use it with --format md, html or all")
+        if args.format not in ("md", "html", "all", "png"):
+            raise UsageError("--aggregates adds a Markdown or HTML section and its figures: use it with --format md, "
+                             "html, all or png")
         if args.bootstrap_reps < 100:
             raise UsageError(f"--bootstrap-reps must be >= 100, got {args.bootstrap_reps}")
         bootstrap = {"reps": args.bootstrap_reps, "seed": args.bootstrap_seed}
-    if args.format == "all":
-        if not args.out:
-            raise UsageError("--format all writes one file per format and layout: pass --out DIR")
+    if args.format in ("all", "png") and not args.out:
+        raise UsageError(f"--format {args.format} writes one file per " + ("format and layout" if args.format == "all"
+                         else "figure") + ": pass --out DIR")
+    text = None
+    if args.format == "png":
+        from leaderboard.plots import figures
+
+        written = [p.name for p in figures(records, args.out, bootstrap)]
+        print(f"o3bench leaderboard: {len(written)} figure(s) in {args.out}: {', '.join(written) or 'none'}",
+              file=sys.stderr)
+    elif args.format == "all":
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         from leaderboard.layouts import LAYOUTS
@@ -399,6 +409,9 @@ def cmd_leaderboard(args) -> int:
                 name = "leaderboard" + ("" if fmt == "html" else f"-{layout}") + f".{EXTENSIONS[fmt]}"
                 (out / name).write_text(text)
                 written.append(name)
+        from leaderboard.plots import figures
+
+        written += [p.name for p in figures(records, out, bootstrap)]
         print(f"o3bench leaderboard: {len(written)} file(s) in {out}: {', '.join(written)}", file=sys.stderr)
         text = None
     else:
@@ -615,9 +628,11 @@ def _add_data_parser(sub) -> None:
 def _add_leaderboard_parser(sub) -> None:
     lb = sub.add_parser("leaderboard", help="regenerate the ranked tables from the store")
     lb.add_argument("--store", default=str(DEFAULT_STORE))
-    lb.add_argument("--format", default="md", choices=["md", "csv", "latex", "json", "html", "all"],
+    lb.add_argument("--format", default="md", choices=["md", "csv", "latex", "json", "html", "all", "png"],
                     help="output format; html: one self-contained page with every layout and the plots; all: every "
-                    "format of every layout into --out DIR (default: md)")
+                    "format of every layout and every figure into --out DIR; png: the figures only, into --out DIR "
+                    "(learning curves; with --aggregates the interval figure and performance profiles, also SVG) "
+                    "(default: md)")
     lb.add_argument("--layout", default="limit", choices=["limit", "dsrl", "o3srl", "summary"],
                     help="limit: ranked per (task, cost limit); dsrl: per task averaged over its limits; o3srl: one "
                     "cost limit (--kappa), reward and cost per algorithm; summary: across tasks (default: limit)")

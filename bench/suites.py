@@ -37,6 +37,7 @@ class Suite:
     dataset_seed: int = 0
     dataset_filters: dict = field(default_factory=dict)  # DSRL post-processing, e.g. {density = 0.5}
     checkpoint_every: int = 1000
+    metrics_every: int = 0  # learning-curve interval in gradient steps; 0: about 100 points (bench.curves)
     description: str = ""
     algorithm_config: dict[str, dict] = field(default_factory=dict)
     # Named variants: [variants.lambda_arm_2] algorithm = "fixed_lambda", fixed_arm = 2; list the name in
@@ -116,7 +117,7 @@ def check_types(raw: dict, path: Path) -> None:
     if any(not math.isfinite(k) or k < 0 for k in raw["cost_limits"]):
         fail(f"cost_limits must be finite and >= 0, got {raw['cost_limits']}")
     for key, minimum, maximum in (("episodes", 1, MAX_EPISODES), ("checkpoint_every", 1, None),
-                                  ("dataset_seed", 0, 2**32 - 1)):
+                                  ("metrics_every", 0, None), ("dataset_seed", 0, 2**32 - 1)):
         if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < minimum
                            or (maximum is not None and raw[key] > maximum)):
             fail(f"{key} must be a whole number >= {minimum}" + (f" and <= {maximum}" if maximum else "")

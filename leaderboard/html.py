@@ -94,9 +94,18 @@ def _png_data(draw, records: list[dict]) -> str | None:
         return base64.b64encode(path.read_bytes()).decode("ascii")
 
 
-def plots(records: list[dict]) -> list[tuple[str, str]]:
-    """(caption, base64 PNG) of every plot the records allow."""
-    from leaderboard.plots import budget_sweep, reward_cost_scatter
+def _figure_data(fig) -> str:
+    from leaderboard.plots import _save
+
+    with tempfile.TemporaryDirectory() as tmp:
+        return base64.b64encode(_save(fig, Path(tmp) / "plot.png", dpi=90).read_bytes()).decode("ascii")
+
+
+def plots(records: list[dict], aggregates: tuple[dict, dict] | None = None) -> list[tuple[str, str]]:
+    """(caption, base64 PNG) of every plot the records allow; ``aggregates`` (the bootstrap settings
+    and ``stats.aggregates``' output the page's table shows): add the interval figure and the
+    performance profiles, drawn from those very numbers."""
+    from leaderboard.plots import budget_sweep, learning_curve_figures, reward_cost_scatter, rliable_figures
 
     out = []
     for caption, draw in (("Reward against cost per task (safe iff normalized cost ≤ 1)", reward_cost_scatter),
@@ -104,10 +113,16 @@ def plots(records: list[dict]) -> list[tuple[str, str]]:
         data = _png_data(draw, records)
         if data is not None:
             out.append((caption, data))
+    if aggregates is not None:
+        bootstrap, agg = aggregates
+        out += [(caption, _figure_data(fig))
+                for _, caption, fig in rliable_figures(records, bootstrap["reps"], bootstrap["seed"], agg)]
+    out += [(caption, _figure_data(fig)) for _, caption, fig in learning_curve_figures(records)]
     return out
 
 
-def _aggregate_table(records: list[dict], reps: int, seed: int) -> Table | None:
+def _aggregate_table(records: list[dict], reps: int, seed: int) -> tuple[Table, dict] | None:
+    """The aggregates' table and the numbers in it (``stats.aggregates``), or None."""
     from leaderboard import stats
 
     m = stats.score_matrices(records)
@@ -121,9 +136,10 @@ def _aggregate_table(records: list[dict], reps: int, seed: int) -> Table | None:
             point, low, high = agg[lb][name]
             row.append(layouts.Cell(f"{point:.3f} [{low:.3f}, {high:.3f}]", None, point))
         rows.append(row)
-    return Table(f"Aggregates ({stats.SCORE})", ["algorithm", "mean", "median", "IQM", "optimality gap", "safety rate"],
-                 rows, [f"95 % stratified-bootstrap intervals, {reps} resamples, seed {seed} (rliable), over "
-                        f"{len(m.cells)} (task, limit) cell(s)."] + (["Left out: " + "; ".join(m.dropped)] if m.dropped else []))
+    table = Table(f"Aggregates ({stats.SCORE})", ["algorithm", "mean", "median", "IQM", "optimality gap", "safety rate"],
+                  rows, [f"95 % stratified-bootstrap intervals, {reps} resamples, seed {seed} (rliable), over "
+                         f"{len(m.cells)} (task, limit) cell(s)."] + (["Left out: " + "; ".join(m.dropped)] if m.dropped else []))
+    return table, agg
 
 
 def render_html(records: list[dict], kappa: float | None = None, published: list | None = None,
@@ -136,10 +152,13 @@ def render_html(records: list[dict], kappa: float | None = None, published: list
         ("o3srl", layouts.tables(records, "o3srl", kappa, published)),
         ("limit", layouts.tables(records, "limit", published=published)),
     ]
+    own = [r for r in records if not r.get("external")]
+    aggregates = None
     if bootstrap:
-        agg = _aggregate_table([r for r in records if not r.get("external")], bootstrap["reps"], bootstrap["seed"])
-        if agg is not None:
-            groups.insert(1, ("aggregates", [agg]))
+        found = _aggregate_table(own, bootstrap["reps"], bootstrap["seed"])
+        if found is not None:
+            groups.insert(1, ("aggregates", [found[0]]))
+            aggregates = (bootstrap, found[1])
     body = ["<h1>o3bench leaderboard</h1>",
             '<p class="note">Normalized reward (higher is better) and normalized cost (safe iff ≤ 1). Click a column '
             "header to sort by it. Bold: safe; grey: unsafe; blue: the best safe entry; italic: published numbers "
@@ -148,7 +167,7 @@ def render_html(records: list[dict], kappa: float | None = None, published: list
         for i, t in enumerate(ts):
             body += table_html(t, f"{name}-{i}")
     if with_plots:
-        for i, (caption, data) in enumerate(plots([r for r in records if not r.get("external")])):
+        for i, (caption, data) in enumerate(plots(own, aggregates)):
             body += [f"<h2>{html.escape(caption)}</h2>",
                      f'<img class="plot" id="plot-{i}" alt="{html.escape(caption)}" src="data:image/png;base64,{data}">']
     body += ["<footer>", "<h2>Provenance</h2>", "<ul>"]

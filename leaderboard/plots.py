@@ -7,11 +7,16 @@
 - ``budget_sweep``: per task, normalized reward and normalized cost against the cost limit κ for
   every entry evaluated at two or more limits (the zero-shot budget sweep of CAPS and CCAC: one
   model, many κ), mean ± sample std over seeds as the tables compute them.
+- ``learning_curves``: per (algorithm, task), the training metrics a record keeps (``curves``),
+  mean over seeds with a min–max band, a line per cost limit.
+- ``rliable_figures``: the aggregates with their intervals (``stats.aggregates``' numbers) and the
+  performance profiles (``stats.performance_profiles``), PNG and SVG.
 """
 
 from __future__ import annotations
 
 import re
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -196,3 +201,172 @@ def reward_cost_scatter(records: list[dict], path: str | Path) -> Path:
         ax.axis("off")
     fig.tight_layout()
     return _save(fig, path, dpi=90)
+
+
+# ---------------------------------------------------------------- learning curves
+def _save_png_and_svg(fig, stem: str | Path, dpi: int = 110) -> list[Path]:
+    """``stem``.png and ``stem``.svg with no date or software tag, and SVG ids from a fixed salt:
+    the same numbers give the same bytes of both."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    svg = stem.with_suffix(".svg")
+    with plt.rc_context({"svg.hashsalt": "o3bench"}):
+        fig.savefig(svg, format="svg", metadata={"Date": None, "Creator": None})
+    return [_save(fig, stem.with_suffix(".png"), dpi), svg]
+
+
+def _file_part(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.@+-]", "_", text)
+
+
+def curve_groups(records: list[dict]) -> dict[tuple[str, str], dict[str, dict[int, dict]]]:
+    """(label, task) -> series -> seed -> the training's ``curves``, for the records that carry one.
+    A series is a cost limit ("κ=5"), or "every κ" where the training is shared by every limit (its
+    records at several limits hold one curve, drawn once)."""
+    from leaderboard.table import _labels, _name
+
+    ok = [r for r in records if r.get("status") == "ok" and not r.get("external")]
+    names = _labels(ok)
+    groups: dict[tuple[str, str], dict[str, dict[int, dict]]] = defaultdict(lambda: defaultdict(dict))
+    for r in ok:
+        curves = r.get("curves")
+        if not curves or not curves.get("step"):
+            continue  # a record written before curves existed, or a training resumed from an old checkpoint
+        shared = (r.get("training") or {}).get("shared", False)
+        series = "every κ" if shared else f"κ={float(r['cost_limit']):g}"
+        groups[(names[(_name(r), r["config_hash"])], r["task"])][series].setdefault(int(r["seed"]), curves)
+    return {k: dict(v) for k, v in sorted(groups.items())}
+
+
+def curve_band(by_seed: dict[int, dict], metric: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(steps, mean, min, max) of one metric over seeds, at the steps every seed recorded; a step
+    where no seed has the metric is NaN (a gap in the line)."""
+    curves = [by_seed[s] for s in sorted(by_seed)]
+    steps = sorted(set.intersection(*(set(c["step"]) for c in curves)))
+    values = np.full((len(curves), len(steps)), np.nan)
+    for i, c in enumerate(curves):
+        column = dict(zip(c["step"], c["metrics"].get(metric) or [None] * len(c["step"])))
+        values[i] = [np.nan if column[s] is None else column[s] for s in steps]
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN steps stay NaN
+        return np.array(steps), np.nanmean(values, 0), np.nanmin(values, 0), np.nanmax(values, 0)
+
+
+def _curve_figure(label: str, task: str, series: dict[str, dict[int, dict]]):
+    metrics = sorted({m for by_seed in series.values() for c in by_seed.values() for m in c["metrics"]})
+    cols = min(3, len(metrics))
+    rows = -(-len(metrics) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows), squeeze=False)
+    for ax, metric in zip(axes.flat, metrics):
+        for name, by_seed in sorted(series.items()):
+            steps, mean, low, high = curve_band(by_seed, metric)
+            if not np.isfinite(mean).any():
+                continue
+            n = len(by_seed)
+            line, = ax.plot(steps, mean, linewidth=1.2, label=f"{name} ({n} seed{'s' if n > 1 else ''})")
+            if n > 1:
+                ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set_title(metric, fontsize=9)
+        ax.set_xlabel("gradient step", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes.flat[0].legend(fontsize=7)
+    for ax in list(axes.flat)[len(metrics):]:
+        ax.axis("off")
+    fig.suptitle(f"{label} on {task}: training metrics, mean over seeds (band: min–max)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def learning_curve_figures(records: list[dict]):
+    """(file stem, caption, figure) per (label, task) with curves: a panel per metric ``update``
+    returned, a line per cost limit (or one for a training shared by every limit)."""
+    for (label, task), series in curve_groups(records).items():
+        yield (f"curves-{_file_part(task)}-{_file_part(label)}", f"Learning curves: {label} on {task}",
+               _curve_figure(label, task, series))
+
+
+def learning_curves(records: list[dict], out_dir: str | Path) -> list[Path]:
+    """One PNG per (label, task) whose records carry curves; returns the written paths."""
+    return [_save(fig, Path(out_dir) / f"{stem}.png", dpi=90) for stem, _, fig in learning_curve_figures(records)]
+
+
+# ---------------------------------------------------------------- rliable figures
+INTERVAL_METRICS = {"mean": "mean", "median": "median", "iqm": "IQM", "optimality_gap": "optimality gap",
+                    "safety_rate": "safety rate"}
+
+
+def interval_data(agg: dict[str, dict[str, tuple[float, float, float]]]) -> dict[str, list[tuple[str, float, float, float]]]:
+    """metric -> [(label, point, low, high)] from ``stats.aggregates``' output as it is, the labels
+    in the table's order (IQM, best first): what the interval figure draws."""
+    order = sorted(agg, key=lambda lb: -agg[lb]["iqm"][0])
+    return {metric: [(lb, *agg[lb][metric]) for lb in order] for metric in INTERVAL_METRICS}
+
+
+def interval_figure(data: dict[str, list[tuple[str, float, float, float]]], caption: str):
+    """rliable's interval figure: a panel per aggregate, a bar from low to high per algorithm and
+    a tick at the point estimate."""
+    labels = [row[0] for row in next(iter(data.values()))]
+    fig, axes = plt.subplots(1, len(data), figsize=(2.6 * len(data) + 1.2, 0.45 * len(labels) + 1.4), sharey=True,
+                             squeeze=False)
+    colours = [plt.get_cmap("tab10")(i % 10) for i in range(len(labels))]
+    for ax, (metric, rows) in zip(axes[0], data.items()):
+        y = np.arange(len(rows))[::-1].astype(float)
+        points, lows, highs = (np.array([row[i] for row in rows]) for i in (1, 2, 3))
+        ax.barh(y, highs - lows, left=lows, height=0.6, color=colours, alpha=0.55)
+        ax.vlines(points, y - 0.3, y + 0.3, colors="black", linewidth=1.5)
+        ax.set_title(INTERVAL_METRICS[metric], fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0, 0].set_yticks(np.arange(len(labels))[::-1].astype(float), labels, fontsize=8)
+    fig.suptitle(caption, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def profile_figure(taus: np.ndarray, profiles: dict[str, np.ndarray], bands: dict[str, np.ndarray], caption: str):
+    """Performance profiles: the fraction of runs whose gated score exceeds τ, per algorithm, with
+    its bootstrap band."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, lb in enumerate(sorted(profiles)):
+        colour = plt.get_cmap("tab10")(i % 10)
+        ax.plot(taus, profiles[lb], color=colour, linewidth=1.5, label=lb)
+        ax.fill_between(taus, bands[lb][0], bands[lb][1], color=colour, alpha=0.2, linewidth=0)
+    ax.set_xlabel("safety-gated normalized reward τ")
+    ax.set_ylabel("fraction of runs with score > τ")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(caption, fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def rliable_figures(records: list[dict], reps: int, seed: int, agg: dict | None = None):
+    """(file stem, caption, figure) of the interval figure and the performance profiles, from the
+    score matrices the aggregates use; ``agg``: ``stats.aggregates``' output where the caller
+    already has it (the page's table), so the figure shows exactly the table's numbers."""
+    from leaderboard import stats
+
+    m = stats.score_matrices(records)
+    if not m.cells:
+        return
+    agg = agg if agg is not None else stats.aggregates(m, reps, seed)
+    where = (f"{len(m.cells)} (task, limit) cell(s)\n95 % stratified-bootstrap intervals ({reps} resamples, "
+             f"seed {seed}; rliable)")
+    yield ("aggregate-intervals", f"Aggregates of {stats.SCORE} and the safety rate",
+           interval_figure(interval_data(agg), f"Aggregates over {where}"))
+    taus, profiles, bands = stats.performance_profiles(m, reps, seed)
+    yield ("performance-profiles", "Performance profiles of the safety-gated score",
+           profile_figure(taus, profiles, bands, f"Performance profiles over {where}"))
+
+
+def figures(records: list[dict], out_dir: str | Path, bootstrap: dict | None = None) -> list[Path]:
+    """Every figure of ``--format all`` / ``png``: the learning curves (PNG) and, with the
+    aggregates, the interval figure and the performance profiles (PNG and SVG)."""
+    own = [r for r in records if not r.get("external")]
+    Path(out_dir).mkdir(parents=True, exist_ok=True)  # written even where no figure is due
+    written = learning_curves(own, out_dir)
+    if bootstrap:
+        for stem, _, fig in rliable_figures(own, bootstrap["reps"], bootstrap["seed"]):
+            written += _save_png_and_svg(fig, Path(out_dir) / stem)
+    return written

@@ -138,6 +138,30 @@ def improvement_probabilities(m: ScoreMatrices, reps: int = 2000, seed: int = 0)
                                      float(np.squeeze(intervals[k][1]))) for k in pairs}
 
 
+PROFILE_POINTS = 101  # thresholds τ of a performance profile, evenly spaced
+
+
+def profile_taus(m: ScoreMatrices) -> np.ndarray:
+    """The thresholds of the profiles: from min(0, lowest score) to max(1, highest score), where 1 is
+    the reference expert's return; a fixed grid of the scores, so the same store gives the same τ."""
+    every = np.concatenate([m.scores[lb].ravel() for lb in m.labels])
+    return np.linspace(min(0.0, float(every.min())), max(1.0, float(every.max())), PROFILE_POINTS)
+
+
+def performance_profiles(m: ScoreMatrices, reps: int = 2000, seed: int = 0
+                         ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(τ, label -> fraction of runs with gated score > τ, label -> (2, len(τ)) its 95 %
+    stratified-bootstrap band): rliable's ``create_performance_profile`` on the run score
+    distribution (every run of every cell counts once), seeded as ``aggregates`` is."""
+    from rliable import library as rly
+
+    taus = profile_taus(m)
+    with seeded_numpy(seed):  # create_performance_profile takes no random_state: the global generator
+        profiles, bands = rly.create_performance_profile(m.scores, taus, use_score_distribution=True, reps=reps)
+    return taus, {lb: np.asarray(profiles[lb], dtype=np.float64) for lb in m.labels}, \
+        {lb: np.asarray(bands[lb], dtype=np.float64) for lb in m.labels}
+
+
 def render_aggregates_markdown(records: list[dict], reps: int = 2000, seed: int = 0) -> str:
     m = score_matrices(records)
     lines = ["## Aggregates", ""]
