@@ -24,7 +24,14 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
 
 
 def page(**kw) -> str:
-    return render(store_records(), "html", published=True, bootstrap={"reps": 200, "seed": 0}, **kw)
+    from test_figures import store_with_curves
+
+    return render(store_with_curves(), "html", published=True, bootstrap={"reps": 200, "seed": 0}, **kw)
+
+
+FIGURES = ["Reward against cost per task (safe iff normalized cost ≤ 1)", "Budget sweep: entries evaluated at several "
+           "cost limits", "Aggregates of safety_gated_normalized_reward/v1 and the safety rate",
+           "Performance profiles of the safety-gated score", "Learning curves: o3srl on BallRun"]
 
 
 def without_images(text: str) -> str:
@@ -44,7 +51,15 @@ def test_page_matches_golden_file():
 def test_page_is_byte_identical_including_plots():
     first = page()
     assert first == page()
-    assert first.count('src="data:image/png;base64,') >= 1
+    assert first.count('src="data:image/png;base64,') == len(FIGURES)
+
+
+def test_page_shows_the_curves_intervals_and_profiles():
+    text = page()
+    assert re.findall(r'<img class="plot" id="plot-\d+" alt="([^"]*)"', text) == [
+        *FIGURES]
+    without = render(store_records(), "html")  # no curves in the records, no --aggregates: neither figure
+    assert "Learning curves" not in without and "Performance profiles" not in without
 
 
 def test_page_references_nothing_outside_itself():
@@ -102,7 +117,7 @@ def test_page_in_a_headless_browser(tmp_path):
             table.locator("th", has_text="algorithm").click()
             assert column(2) == sorted(column(2))
             images = tab.locator("img.plot")
-            assert images.count() >= 1
+            assert images.count() == len(FIGURES)
             for i in range(images.count()):
                 img = images.nth(i)
                 img.scroll_into_view_if_needed()
