@@ -386,7 +386,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
             if on_device:
                 algo.to(device)  # the checkpoint's other tensors (data statistics) too
             step = resumed_from = int(state["step"])
-            curves = _curve_recorder(state, cell, cfg.total_steps)
+            curves = _curve_recorder(state, cell, cfg.total_steps)  # the final checkpoint's: the training's curve
             train_seconds = 0.0
         else:
             with training_lock(ckpt, log):

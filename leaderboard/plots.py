@@ -257,19 +257,22 @@ def _curve_figure(label: str, task: str, series: dict[str, dict[int, dict]]):
     cols = min(3, len(metrics))
     rows = -(-len(metrics) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 2.8 * rows), squeeze=False)
+    # One colour per series in every panel (a metric some series lack must not shift the others').
+    names = sorted(series, key=lambda name: (name != "every κ", float(name[2:]) if name != "every κ" else 0.0))
+    colours = {name: plt.get_cmap("tab10")(i % 10) for i, name in enumerate(names)}
+    legend = {name: f"{name} ({len(series[name])} seed{'s' if len(series[name]) > 1 else ''})" for name in names}
     for ax, metric in zip(axes.flat, metrics):
-        for name, by_seed in sorted(series.items()):
-            steps, mean, low, high = curve_band(by_seed, metric)
+        for name in names:
+            steps, mean, low, high = curve_band(series[name], metric)
             if not np.isfinite(mean).any():
                 continue
-            n = len(by_seed)
-            line, = ax.plot(steps, mean, linewidth=1.2, label=f"{name} ({n} seed{'s' if n > 1 else ''})")
-            if n > 1:
-                ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+            ax.plot(steps, mean, linewidth=1.2, color=colours[name], label=legend[name])
+            if len(series[name]) > 1:
+                ax.fill_between(steps, low, high, color=colours[name], alpha=0.2, linewidth=0)
         ax.set_title(metric, fontsize=9)
         ax.set_xlabel("gradient step", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes.flat[0].legend(fontsize=7)
+    axes.flat[0].legend([plt.Line2D([], [], color=colours[n]) for n in names], [legend[n] for n in names], fontsize=7)
     for ax in list(axes.flat)[len(metrics):]:
         ax.axis("off")
     fig.suptitle(f"{label} on {task}: training metrics, mean over seeds (band: min–max)", fontsize=9)

@@ -109,3 +109,15 @@ def test_a_checkpoint_of_format_3_without_a_curve_still_resumes(tmp_path, tiny_d
     rec = run_cell(cell, ck.parent, log=lambda m: None)
     assert rec["status"] == "ok" and rec["evaluation"]["returns"] == full["evaluation"]["returns"]
     assert rec["curves"]["step"] == []  # the points before the old checkpoint are unknown, none invented
+
+
+def test_a_suites_metrics_every_reaches_its_cells(tmp_path):
+    from bench.cli import build_cells, parser
+
+    suite = tmp_path / "s.toml"
+    suite.write_text('tasks = ["BallRun"]\nalgorithms = ["bc_all"]\ncost_limits = [10]\nseeds = [1]\n'
+                     'metrics_every = 7\n')
+    cells = build_cells(parser().parse_args(["run", "--suite", str(suite)]))
+    assert [c.metrics_every for c in cells] == [7]
+    suite.write_text(suite.read_text().replace("metrics_every = 7\n", ""))
+    assert [c.metrics_every for c in build_cells(parser().parse_args(["run", "--suite", str(suite)]))] == [0]
