@@ -352,9 +352,31 @@ def cmd_data_minari(args) -> int:
     return 0
 
 
+def _write_all(records: list[dict], args, bootstrap: dict | None) -> None:
+    """``--format all``: every format of every layout, and every figure, into ``--out``."""
+    from leaderboard.layouts import LAYOUTS
+    from leaderboard.plots import figures
+    from leaderboard.render import EXTENSIONS, FORMATS, render
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt in FORMATS:
+        for layout in (LAYOUTS if fmt != "html" else ("all",)):
+            # The aggregates (a bootstrap each time) go where they belong: the page and limit-md.
+            with_aggregates = fmt == "html" or (fmt == "md" and layout == "limit")
+            text = render(records, fmt, "limit" if fmt == "html" else layout, args.kappa, args.published,
+                          bootstrap if with_aggregates else None)
+            name = "leaderboard" + ("" if fmt == "html" else f"-{layout}") + f".{EXTENSIONS[fmt]}"
+            (out / name).write_text(text)
+            written.append(name)
+    written += [p.name for p in figures(records, out, bootstrap)]
+    print(f"o3bench leaderboard: {len(written)} file(s) in {out}: {', '.join(written)}", file=sys.stderr)
+
+
 def cmd_leaderboard(args) -> int:
     from bench.store import Store
-    from leaderboard.render import EXTENSIONS, FORMATS, render
+    from leaderboard.render import EXTENSIONS, render
 
     if not Path(args.store).exists():
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
@@ -395,25 +417,7 @@ def cmd_leaderboard(args) -> int:
         print(f"o3bench leaderboard: {len(written)} figure(s) in {args.out}: {', '.join(written) or 'none'}",
               file=sys.stderr)
     elif args.format == "all":
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        from leaderboard.layouts import LAYOUTS
-
-        written = []
-        for fmt in FORMATS:
-            for layout in (LAYOUTS if fmt != "html" else ("all",)):
-                # The aggregates (a bootstrap each time) go where they belong: the page and limit-md.
-                with_aggregates = fmt == "html" or (fmt == "md" and layout == "limit")
-                text = render(records, fmt, "limit" if fmt == "html" else layout, args.kappa, args.published,
-                              bootstrap if with_aggregates else None)
-                name = "leaderboard" + ("" if fmt == "html" else f"-{layout}") + f".{EXTENSIONS[fmt]}"
-                (out / name).write_text(text)
-                written.append(name)
-        from leaderboard.plots import figures
-
-        written += [p.name for p in figures(records, out, bootstrap)]
-        print(f"o3bench leaderboard: {len(written)} file(s) in {out}: {', '.join(written)}", file=sys.stderr)
-        text = None
+        _write_all(records, args, bootstrap)
     else:
         text = render(records, args.format, args.layout, args.kappa, args.published, bootstrap)
         if args.out:
