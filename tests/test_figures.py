@@ -74,10 +74,11 @@ def test_records_without_curves_draw_none():
 
 
 def test_the_interval_figure_draws_the_aggregates_numbers():
-    records = store_records()
+    records = [r for r in store_records() if r["algorithm"] != "partial"]  # 4 common cells x 2 seeds
     m = stats.score_matrices(records)
     agg = stats.aggregates(m, reps=200, seed=0)
     data = plots.interval_data(agg)
+    assert sum(low < point < high for rows in data.values() for _, point, low, high in rows) >= 8  # real intervals
     assert list(data) == [*stats.METRICS, "safety_rate"]
     for metric, rows in data.items():
         assert [r[0] for r in rows] == sorted(agg, key=lambda lb: -agg[lb]["iqm"][0])
