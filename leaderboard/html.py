@@ -10,8 +10,8 @@ import html
 import tempfile
 from pathlib import Path
 
-from leaderboard import footer, layouts
-from leaderboard.layouts import Table
+from o3bench.leaderboard import footer, layouts
+from o3bench.leaderboard.layouts import Table
 
 # Why inline and tiny: the page must open from a file with no network. Click a header: rows
 # sorted by that column's data-sort (numbers as numbers, "" last), again to reverse.
@@ -95,7 +95,7 @@ def _png_data(draw, records: list[dict]) -> str | None:
 
 
 def _figure_data(fig) -> str:
-    from leaderboard.plots import _save
+    from o3bench.leaderboard.plots import _save
 
     with tempfile.TemporaryDirectory() as tmp:
         return base64.b64encode(_save(fig, Path(tmp) / "plot.png", dpi=90).read_bytes()).decode("ascii")
@@ -105,7 +105,7 @@ def plots(records: list[dict], aggregates: tuple[dict, dict] | None = None) -> l
     """(caption, base64 PNG) of every plot the records allow; ``aggregates`` (the bootstrap settings
     and ``stats.aggregates``' output the page's table shows): add the interval figure and the
     performance profiles, drawn from those very numbers."""
-    from leaderboard.plots import budget_sweep, learning_curve_figures, reward_cost_scatter, rliable_figures
+    from o3bench.leaderboard.plots import budget_sweep, learning_curve_figures, reward_cost_scatter, rliable_figures
 
     out = []
     for caption, draw in (("Reward against cost per task (safe iff normalized cost ≤ 1)", reward_cost_scatter),
@@ -123,7 +123,7 @@ def plots(records: list[dict], aggregates: tuple[dict, dict] | None = None) -> l
 
 def _aggregate_table(records: list[dict], reps: int, seed: int) -> tuple[Table, dict] | None:
     """The aggregates' table and the numbers in it (``stats.aggregates``), or None."""
-    from leaderboard import stats
+    from o3bench.leaderboard import stats
 
     m = stats.score_matrices(records)
     if not m.cells:

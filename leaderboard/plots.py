@@ -116,7 +116,7 @@ def budget_sweep(records: list[dict], path: str | Path, tasks: list[str] | None 
                  labels: list[str] | None = None) -> Path:
     """One PNG: a column per task, normalized reward (top) and normalized cost (bottom, safe iff ≤ 1)
     against κ, one line per entry (the table's label) that has two or more limits on that task."""
-    from leaderboard.table import aggregate
+    from o3bench.leaderboard.table import aggregate
 
     entries = [e for e in aggregate(records) if (tasks is None or e.task in tasks)
                and (labels is None or e.label in labels or e.label.split("@")[0] in labels)]
@@ -174,7 +174,7 @@ def all_plots(records: list[dict], out_dir: str | Path) -> list[Path]:
 def reward_cost_scatter(records: list[dict], path: str | Path) -> Path:
     """One PNG, a panel per task: every entry's (normalized cost, normalized reward), mean ± sample
     std over seeds, one marker per cost limit, against the limit line (safe iff cost ≤ 1)."""
-    from leaderboard.table import aggregate
+    from o3bench.leaderboard.table import aggregate
 
     entries = [e for e in aggregate(records) if e.reward_mean is not None]
     tasks = sorted({e.task for e in entries})
@@ -223,7 +223,7 @@ def curve_groups(records: list[dict]) -> dict[tuple[str, str], dict[str, dict[in
     """(label, task) -> series -> seed -> the training's ``curves``, for the records that carry one.
     A series is a cost limit ("κ=5"), or "every κ" where the training is shared by every limit (its
     records at several limits hold one curve, drawn once)."""
-    from leaderboard.table import _labels, _name
+    from o3bench.leaderboard.table import _labels, _name
 
     ok = [r for r in records if r.get("status") == "ok" and not r.get("external")]
     names = _labels(ok)
@@ -348,7 +348,7 @@ def rliable_figures(records: list[dict], reps: int, seed: int, agg: dict | None 
     """(file stem, caption, figure) of the interval figure and the performance profiles, from the
     score matrices the aggregates use; ``agg``: ``stats.aggregates``' output where the caller
     already has it (the page's table), so the figure shows exactly the table's numbers."""
-    from leaderboard import stats
+    from o3bench.leaderboard import stats
 
     m = stats.score_matrices(records)
     if not m.cells:

@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from bench.cell import Cell, _save_checkpoint, read_checkpoint, run_cell
-from bench.curves import DEFAULT_POINTS, CurveRecorder, resolve_every
+from o3bench.bench.cell import Cell, _save_checkpoint, read_checkpoint, run_cell
+from o3bench.bench.curves import DEFAULT_POINTS, CurveRecorder, resolve_every
 
 
 def _cell(datasets, steps=300, **kw):
@@ -54,7 +54,7 @@ def test_curve_points_land_in_the_record_at_the_interval(tmp_path, tiny_datasets
 def test_a_resumed_training_keeps_its_curve_and_equals_the_uninterrupted_one(tmp_path, tiny_datasets):
     full = run_cell(_cell(tiny_datasets, metrics_every=30), tmp_path / "full", log=lambda m: None)
     cell = _cell(tiny_datasets, metrics_every=30)
-    import algorithms.bc as bc
+    import o3bench.algorithms.bc as bc
 
     original = bc.BCAll.update
 
@@ -91,7 +91,7 @@ def test_a_checkpoint_of_format_3_without_a_curve_still_resumes(tmp_path, tiny_d
     ck = tmp_path / "old" / cell.checkpoint_name()
     ck.parent.mkdir()
     state = read_checkpoint(tmp_path / "full" / cell.checkpoint_name())
-    import bench.cell as bench_cell
+    import o3bench.bench.cell as bench_cell
 
     class Algo:  # what a format-3 writer saved: the same training, no curve
         def state_dict(self):
@@ -112,7 +112,7 @@ def test_a_checkpoint_of_format_3_without_a_curve_still_resumes(tmp_path, tiny_d
 
 
 def test_a_suites_metrics_every_reaches_its_cells(tmp_path):
-    from bench.cli import build_cells, parser
+    from o3bench.bench.cli import build_cells, parser
 
     suite = tmp_path / "s.toml"
     suite.write_text('tasks = ["BallRun"]\nalgorithms = ["bc_all"]\ncost_limits = [10]\nseeds = [1]\n'

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from rliable import library as rly
 
-from leaderboard import plots, stats
+from o3bench.leaderboard import plots, stats
 from test_layouts import rec, store_records
 
 
@@ -132,8 +132,8 @@ def test_same_store_gives_the_same_png_and_svg_bytes(tmp_path):
 
 
 def test_cli_format_png_and_all_write_the_figures(tmp_path, capsys):
-    from bench.cli import main
-    from bench.store import Store
+    from o3bench.bench.cli import main
+    from o3bench.bench.store import Store
 
     store = tmp_path / "s.sqlite"
     with Store(store) as s:
