@@ -21,6 +21,7 @@ REGISTRY: dict[str, str] = {
     "ccac": "algorithms.ccac:CCAC",
     "caps": "algorithms.caps:CAPS",
     "caps_sac": "algorithms.caps:CAPSSAC",
+    "le2019": "algorithms.le2019:Le2019",
 }
 
 DESCRIPTIONS = {
@@ -34,6 +35,8 @@ DESCRIPTIONS = {
             "one model for every limit",
     "caps": "CAPS(IQL) (AAAI 2025): multi-head IQL actor trained once, switches heads on the budget left",
     "caps_sac": "CAPS(SAC+BC) (AAAI 2025): multi-head SAC+BC actor trained once, switches heads on the budget left",
+    "le2019": "Le, Voloshin & Yue (ICML 2019): best responses by O3SRL's oracle, FQE of V_r and V_c, "
+              "exponentiated gradient on lambda, duality-gap stop; the mixture of the rounds' policies",
 }
 
 

@@ -31,7 +31,8 @@ import torch
 from algorithms.base import Algorithm, BaseConfig, TaskContext, doc
 from algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
 from algorithms.core.exp3 import Exp3, theory_eta
-from algorithms.core.oracles import ORACLES, TWIN_RULES
+from algorithms.core.mixture import member_for_episode
+from algorithms.core.oracles import ORACLES, TWIN_RULES, build_oracle, lagrangian_actor_weights, lagrangian_signals
 from algorithms.core.sampling import Batch, TransitionData
 
 LEARNERS = ("exp3", "hedge", "ogd", "fixed")
@@ -217,16 +218,8 @@ class O3SRL(Algorithm):
     def prepare(self, data: TransitionData) -> TransitionData:
         cfg = self.config
         mean, std = data.obs_stats() if cfg.state_norm else (None, None)
-        oracle_cls = ORACLES[cfg.oracle]
-        extra = {}
-        if "cost" in self.critic_names:
-            extra.update(target_twin={"cost": cfg.cost_target_twin}, read_twin={"cost": cfg.cost_read_twin})
-        if cfg.oracle == "td3bc" and cfg.bc_normaliser == "reward_critic" and cfg.critic_mode == "separate":
-            extra["bc_critics"] = ("reward",)
-        self.oracle = oracle_cls(
-            self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator, mean, std, hidden=cfg.hidden,
-            lr=cfg.lr, gamma=cfg.gamma, tau=cfg.tau, time_limits=cfg.time_limits,
-            **{k: getattr(cfg, k) for k in oracle_cls.options}, **extra)
+        self.oracle = build_oracle(cfg, self.ctx.obs_dim, self.ctx.act_dim, self.critic_names, self.generator,
+                                   mean, std)
         starts = data.start_indices()
         if len(starts) > cfg.max_start_states:
             starts = starts[np.linspace(0, len(starts) - 1, cfg.max_start_states).round().astype(int)]
@@ -241,21 +234,11 @@ class O3SRL(Algorithm):
     # -- 2. one gradient step of the oracle on the relabelled rewards -----------------------------
     def signals(self, batch: Batch) -> dict[str, torch.Tensor]:
         cfg = self.config
-        r = batch.rewards * cfg.reward_scale
-        shift = self.threshold if cfg.shaping_constant else 0.0
-        out = {}
-        if "shaped" in self.critic_names:
-            out["shaped"] = r - self.lam * (batch.costs - shift)
-        if "reward" in self.critic_names:
-            out["reward"] = r
-        if "cost" in self.critic_names:
-            out["cost"] = batch.costs - shift
-        return out
+        return lagrangian_signals(batch, self.critic_names, self.lam, self.threshold if cfg.shaping_constant else 0.0,
+                                  cfg.reward_scale)
 
     def actor_weights(self) -> dict[str, float]:
-        if self.config.critic_mode == "single":
-            return {"shaped": 1.0}
-        return {"reward": 1.0, "cost": -self.lam}
+        return lagrangian_actor_weights(self.config.critic_mode, self.lam)
 
     def update(self, batch: Batch) -> dict[str, float]:
         cfg = self.config
@@ -392,7 +375,7 @@ class O3SRL(Algorithm):
 
     def begin_episode(self, episode_seed: int) -> None:
         if self.config.output_policy == "uniform_mixture" and self.snapshots:
-            member = int(np.random.default_rng(episode_seed).integers(len(self.snapshots)))
+            member = member_for_episode(episode_seed, len(self.snapshots))
             if self._deployed is None:
                 self._deployed = copy.deepcopy(self.oracle.actor)
             self._deployed.load_state_dict(self.snapshots[member])
@@ -408,7 +391,7 @@ class O3SRL(Algorithm):
         self.row_members = None
         self._member_nets: dict[int, torch.nn.Module] = {}  # built afresh: the snapshots may have changed
         if self.config.output_policy == "uniform_mixture" and self.snapshots:
-            self.row_members = [int(np.random.default_rng(s).integers(len(self.snapshots))) for s in episode_seeds]
+            self.row_members = [member_for_episode(s, len(self.snapshots)) for s in episode_seeds]
 
     def _member_net(self, member: int) -> torch.nn.Module:
         """The actor with snapshot ``member``'s weights (built once per member and kept)."""

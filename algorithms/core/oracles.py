@@ -331,3 +331,43 @@ ORACLES = {
     # TorchRL's IQLLoss, equal to the native iql with iql_actor = "gaussian" (which it requires).
     "torchrl_iql": LazyOracle("algorithms.core.torchrl_iql_oracle:TorchRLIQLOracle", IQLOracle.options),
 }
+
+
+def build_oracle(cfg, obs_dim: int, act_dim: int, critic_names: list[str], generator: torch.Generator,
+                 obs_mean: torch.Tensor | None, obs_std: torch.Tensor | None) -> Oracle:
+    """The oracle ``cfg.oracle`` with the config's hyperparameters, as O3SRL and Le et al. 2019 build it.
+
+    ``cfg`` carries O3SRL's oracle options (``oracle``, ``hidden``, ``lr``, ``gamma``, ``tau``,
+    ``time_limits``, ``critic_mode``, ``cost_target_twin``, ``cost_read_twin``, ``bc_normaliser`` and
+    each oracle class's own ``options``)."""
+    oracle_cls = ORACLES[cfg.oracle]
+    extra: dict = {}
+    if "cost" in critic_names:
+        extra.update(target_twin={"cost": cfg.cost_target_twin}, read_twin={"cost": cfg.cost_read_twin})
+    if cfg.oracle == "td3bc" and cfg.bc_normaliser == "reward_critic" and cfg.critic_mode == "separate":
+        extra["bc_critics"] = ("reward",)
+    return oracle_cls(obs_dim, act_dim, critic_names, generator, obs_mean, obs_std, hidden=cfg.hidden, lr=cfg.lr,
+                      gamma=cfg.gamma, tau=cfg.tau, time_limits=cfg.time_limits,
+                      **{k: getattr(cfg, k) for k in oracle_cls.options}, **extra)
+
+
+def lagrangian_signals(batch: Batch, critic_names: list[str], lam: float, shift: float,
+                       reward_scale: float) -> dict[str, torch.Tensor]:
+    """Per-transition signals of the relabelled reward r - lam (c - shift): the shaped reward itself
+    (``shaped``), or its parts, the scaled reward (``reward``) and the shifted cost (``cost``)."""
+    r = batch.rewards * reward_scale
+    out = {}
+    if "shaped" in critic_names:
+        out["shaped"] = r - lam * (batch.costs - shift)
+    if "reward" in critic_names:
+        out["reward"] = r
+    if "cost" in critic_names:
+        out["cost"] = batch.costs - shift
+    return out
+
+
+def lagrangian_actor_weights(critic_mode: str, lam: float) -> dict[str, float]:
+    """The actor's objective: the shaped critic (``single``), or Q_r - lam Q_c (``separate``, equal by linearity)."""
+    if critic_mode == "single":
+        return {"shaped": 1.0}
+    return {"reward": 1.0, "cost": -lam}
