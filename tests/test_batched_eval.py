@@ -72,6 +72,7 @@ TINY = {
     "o3srl": {"hidden": 32},
     "fixed_lambda": {"hidden": 32},
     "o3srl-mixture": {"hidden": 32, "output_policy": "uniform_mixture", "mixture_snapshots": 5},
+    "le2019": {"hidden": 32, "rounds": 3},
 }
 
 
