@@ -38,6 +38,7 @@ nav:
       - FISOR: algorithms/fisor.md
       - CCAC: algorithms/ccac.md
       - CAPS: algorithms/caps.md
+      - Le et al. 2019: algorithms/le2019.md
   - Suites and the grid: suites.md
   - Train once, evaluate at every limit: grid.md
   - Command line: cli.md
