@@ -241,3 +241,22 @@ def test_the_ope_error_table_sets_estimates_against_realised_values(tmp_path, ca
     assert "| BallCircle | 5 | 10 | 0.50 | 0.25 | 0.25 | 0.75 | 1.50 | -0.75 | yes / no |" in ope_error.markdown(rows)
     assert ope_error.main(["--store", str(tmp_path / "missing.sqlite")]) == 2
     assert "no store at" in capsys.readouterr().err
+
+
+def test_a_cell_records_fqe_estimates_and_resumes_from_its_checkpoint(tmp_path, tiny_datasets):
+    from bench.cell import Cell, run_cell
+
+    def cell():
+        return Cell("le2019", "BallRun", 10.0, 1, {"total_steps": 120, "rounds": 2, "hidden": 32, "batch_size": 64},
+                    episodes=2, dataset=tiny_datasets["BallRun"], checkpoint_every=50)
+
+    first = run_cell(cell(), tmp_path, log=lambda m: None)
+    assert first["status"] == "ok", first.get("failure")
+    report = first["algorithm_report"]
+    assert report["budget"]["gradient_steps_used"] == 120 and report["rounds_done"] == 2
+    final = report["fqe_final"]
+    assert all(np.isfinite(final[k]) for k in ("episode_return", "episode_cost", "normalized_reward", "normalized_cost"))
+    # The final checkpoint (loaded with weights_only=True) evaluates to the same episodes.
+    again = run_cell(cell(), tmp_path, log=lambda m: None)
+    assert again["evaluation"]["returns"] == first["evaluation"]["returns"]
+    assert again["algorithm_report"] == report
