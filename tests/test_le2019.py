@@ -4,6 +4,7 @@ stop, the per-episode mixture, the budget split and the checkpoint."""
 from __future__ import annotations
 
 import io
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from algorithms.le2019 import duality_gap, eg_step
 from conftest import synthetic_data
 
 GAMMA = 0.9
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def chain_data() -> TransitionData:
@@ -260,3 +262,46 @@ def test_a_cell_records_fqe_estimates_and_resumes_from_its_checkpoint(tmp_path, 
     again = run_cell(cell(), tmp_path, log=lambda m: None)
     assert again["evaluation"]["returns"] == first["evaluation"]["returns"]
     assert again["algorithm_report"] == report
+
+
+REDUCED_STORE = ROOT / "docs" / "results" / "o3srl-vs-le2019-reduced.sqlite"
+
+
+def reduced_run_blocks(store: Path) -> tuple[str, str]:
+    """(the le2019 page's block: the leaderboard's per-task tables and the OPE table; the README's
+    block: the OPE table) from a store of the o3srl-vs-le2019 suite."""
+    from bench.diagnostics.ope_error import markdown, ope_rows
+    from bench.store import Store
+    from test_docs import quick_table_from_store
+
+    with Store(store, readonly=True) as s:
+        ope = markdown(ope_rows(s.records())).strip()
+    return quick_table_from_store(store) + "\n\n### le2019: FQE's estimates against the realised values\n\n" + ope, ope
+
+
+def test_the_docs_tables_are_the_committed_reduced_run(tmp_path):
+    """docs/algorithms/le2019.md and the README quote docs/results/o3srl-vs-le2019-reduced.sqlite
+    (regenerate them together: `PYTHONPATH=.:tests python tests/test_le2019.py`)."""
+    import shutil
+
+    from test_docs import between
+
+    store = tmp_path / "reduced.sqlite"
+    shutil.copy(REDUCED_STORE, store)
+    page, readme = reduced_run_blocks(store)
+    assert between((ROOT / "docs" / "algorithms" / "le2019.md").read_text(), "le2019-reduced") == page
+    assert between((ROOT / "README.md").read_text(), "le2019-ope") == readme
+
+
+if __name__ == "__main__":  # rewrite the docs' blocks from the committed store
+    import re
+    import shutil
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        shutil.copy(REDUCED_STORE, Path(tmp) / "s.sqlite")
+        blocks = dict(zip(("le2019-reduced", "le2019-ope"), reduced_run_blocks(Path(tmp) / "s.sqlite")))
+    for path, marker in ((ROOT / "docs" / "algorithms" / "le2019.md", "le2019-reduced"), (ROOT / "README.md", "le2019-ope")):
+        text = path.read_text()
+        pattern = re.compile(f"<!-- {marker} -->.*?<!-- /{marker} -->", re.S)
+        path.write_text(pattern.sub(lambda m: f"<!-- {marker} -->\n{blocks[marker]}\n<!-- /{marker} -->", text))
