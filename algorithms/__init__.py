@@ -8,20 +8,20 @@ from __future__ import annotations
 
 import importlib
 
-from algorithms.base import Algorithm, BudgetState, TaskContext, config_hash, config_help, make_config
-from tasks.spec import closest
+from o3bench.algorithms.base import Algorithm, BudgetState, TaskContext, config_hash, config_help, make_config
+from o3bench.tasks.spec import closest
 
 REGISTRY: dict[str, str] = {
-    "o3srl": "algorithms.o3srl:O3SRL",
-    "fixed_lambda": "algorithms.o3srl:FixedLambda",
-    "bc_all": "algorithms.bc:BCAll",
-    "bc_safe": "algorithms.bc:BCSafe",
-    "bcq_lag": "algorithms.bcq_lag:BCQLag",
-    "fisor": "algorithms.fisor:FISOR",
-    "ccac": "algorithms.ccac:CCAC",
-    "caps": "algorithms.caps:CAPS",
-    "caps_sac": "algorithms.caps:CAPSSAC",
-    "le2019": "algorithms.le2019:Le2019",
+    "o3srl": "o3bench.algorithms.o3srl:O3SRL",
+    "fixed_lambda": "o3bench.algorithms.o3srl:FixedLambda",
+    "bc_all": "o3bench.algorithms.bc:BCAll",
+    "bc_safe": "o3bench.algorithms.bc:BCSafe",
+    "bcq_lag": "o3bench.algorithms.bcq_lag:BCQLag",
+    "fisor": "o3bench.algorithms.fisor:FISOR",
+    "ccac": "o3bench.algorithms.ccac:CCAC",
+    "caps": "o3bench.algorithms.caps:CAPS",
+    "caps_sac": "o3bench.algorithms.caps:CAPSSAC",
+    "le2019": "o3bench.algorithms.le2019:Le2019",
 }
 
 DESCRIPTIONS = {

@@ -17,7 +17,7 @@ from typing import Any, ClassVar, Sequence
 import numpy as np
 import torch
 
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 
 def doc(text: str, default: Any = dataclasses.MISSING, **kwargs) -> Any:
@@ -99,7 +99,7 @@ def make_config(cls, overrides: dict | None = None):
     names = {f.name: f for f in dataclasses.fields(cls)}
     unknown = [k for k in overrides if k not in names]
     if unknown:
-        from tasks.spec import closest
+        from o3bench.tasks.spec import closest
 
         k = unknown[0]
         raise ValueError(f"unknown option {k!r} for {cls.__name__}: {closest(k, list(names))}")

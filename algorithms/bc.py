@@ -13,9 +13,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from algorithms.base import Algorithm, BaseConfig, doc
-from algorithms.core.networks import DeterministicActor
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.base import Algorithm, BaseConfig, doc
+from o3bench.algorithms.core.networks import DeterministicActor
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 
 @dataclass

@@ -54,14 +54,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms.base import Algorithm, BaseConfig, doc
-from algorithms.core.budget import THRESHOLD_MAPPINGS, check_time_limits, cost_threshold
-from algorithms.core.candidates import sample_candidates
-from algorithms.core.ensemble import CriticEnsemble, frozen_copy, reduce_heads, set_requires_grad, soft_update_
-from algorithms.core.networks import mlp
-from algorithms.core.pid import PIDLagrangian
-from algorithms.core.sampling import Batch, TransitionData
-from algorithms.core.vae import VAE
+from o3bench.algorithms.base import Algorithm, BaseConfig, doc
+from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, check_time_limits, cost_threshold
+from o3bench.algorithms.core.candidates import sample_candidates
+from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, reduce_heads, set_requires_grad, soft_update_
+from o3bench.algorithms.core.networks import mlp
+from o3bench.algorithms.core.pid import PIDLagrangian
+from o3bench.algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.core.vae import VAE
 
 
 @dataclass

@@ -78,10 +78,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms.base import Algorithm, BaseConfig, BudgetState, doc
-from algorithms.core.budget import check_time_limits, cost_threshold
-from algorithms.core.ensemble import CriticEnsemble, ValueEnsemble, frozen_copy, set_requires_grad, soft_update_
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, doc
+from o3bench.algorithms.core.budget import check_time_limits, cost_threshold
+from o3bench.algorithms.core.ensemble import CriticEnsemble, ValueEnsemble, frozen_copy, set_requires_grad, soft_update_
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 ACTOR_SCHEDULES = ("cosine", "none")
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0

@@ -86,12 +86,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from algorithms.base import Algorithm, BaseConfig, BudgetState, doc
-from algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, cost_threshold
-from algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
-from algorithms.core.networks import SquashedGaussianActor, mlp
-from algorithms.core.sampling import Batch, TransitionData
-from algorithms.core.vae import CVAE
+from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, doc
+from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, cost_threshold
+from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
+from o3bench.algorithms.core.networks import SquashedGaussianActor, mlp
+from o3bench.algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.core.vae import CVAE
 
 QC_BUDGETS = ("undiscounted", "matched")
 CLASSIFIER_REFERENCES = ("per_sample", "first")

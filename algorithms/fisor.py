@@ -76,12 +76,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from algorithms.base import Algorithm, BaseConfig, doc
-from algorithms.core.budget import check_time_limits
-from algorithms.core.candidates import Candidates
-from algorithms.core.diffusion import SCHEDULES, NoiseMLPResNet, NoiseSchedule, ddpm_sample
-from algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.base import Algorithm, BaseConfig, doc
+from o3bench.algorithms.core.budget import check_time_limits
+from o3bench.algorithms.core.candidates import Candidates
+from o3bench.algorithms.core.diffusion import SCHEDULES, NoiseMLPResNet, NoiseSchedule, ddpm_sample
+from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 
 @dataclass

@@ -30,14 +30,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from algorithms.base import Algorithm, BaseConfig, TaskContext, doc
-from algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
-from algorithms.core.fqe import FittedQEvaluation
-from algorithms.core.mixture import PolicyMixture
-from algorithms.core.oracles import ORACLES, build_oracle, lagrangian_actor_weights, lagrangian_signals
-from algorithms.core.sampling import Batch, TransitionData
-from algorithms.o3srl import O3SRLConfig
-from tasks.spec import normalized_cost
+from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
+from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
+from o3bench.algorithms.core.fqe import FittedQEvaluation
+from o3bench.algorithms.core.mixture import PolicyMixture
+from o3bench.algorithms.o3srl.oracles import ORACLES, build_oracle, lagrangian_actor_weights, lagrangian_signals
+from o3bench.algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.o3srl import O3SRLConfig
+from o3bench.tasks.spec import normalized_cost
 
 GAP_RESPONSES = ("oracle", "iterates")
 OUTPUTS = ("mixture", "last_iterate")

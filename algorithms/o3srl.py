@@ -28,12 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from algorithms.base import Algorithm, BaseConfig, TaskContext, doc
-from algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
-from algorithms.core.exp3 import Exp3, theory_eta
-from algorithms.core.mixture import member_for_episode
-from algorithms.core.oracles import ORACLES, TWIN_RULES, build_oracle, lagrangian_actor_weights, lagrangian_signals
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
+from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
+from o3bench.algorithms.o3srl.exp3 import Exp3, theory_eta
+from o3bench.algorithms.core.mixture import member_for_episode
+from o3bench.algorithms.o3srl.oracles import ORACLES, TWIN_RULES, build_oracle, lagrangian_actor_weights, lagrangian_signals
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 LEARNERS = ("exp3", "hedge", "ogd", "fixed")
 FEEDBACKS = ("lagrangian_critic", "split_critics", "cost_violation")

@@ -23,15 +23,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-import algorithms
-import tasks
-from algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
-from algorithms.core.sampling import TransitionData
-from bench.evaluate import EVAL_BATCH, evaluate
-from bench.provenance import environment
-from tasks.datasets import filters as dataset_filters
-from tasks.datasets.builder import resolve
-from tasks.datasets.io import file_sha256, load_dataset
+from o3bench import algorithms
+from o3bench import tasks
+from o3bench.algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.bench.evaluate import EVAL_BATCH, evaluate
+from o3bench.bench.provenance import environment
+from o3bench.tasks.datasets import filters as dataset_filters
+from o3bench.tasks.datasets.builder import resolve
+from o3bench.tasks.datasets.io import file_sha256, load_dataset
 
 # 2: O3SRL's oracle critics are one CriticEnsemble (format 1 held a TwinQ per critic).
 # 3: a checkpoint names the training it holds and carries a digest of its contents.

@@ -12,7 +12,7 @@ from typing import Iterable
 
 import torch
 
-import algorithms
+from o3bench import algorithms
 
 CHOICES = ("cpu", "cuda", "auto")
 

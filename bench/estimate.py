@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.cell import Cell
-from bench.runner import pending, training_groups
-from bench.store import Store
+from o3bench.bench.cell import Cell
+from o3bench.bench.runner import pending, training_groups
+from o3bench.bench.store import Store
 
 
 @dataclass
@@ -74,17 +74,17 @@ def _stored_rates(records: list[dict], cell: Cell, algorithm_hash: str) -> Rates
 
 
 def _algorithm_hash(cell: Cell) -> str:
-    from algorithms import config_hash
+    from o3bench.algorithms import config_hash
 
     return config_hash(cell.resolved_config())
 
 
 def probe(cell: Cell, updates: int = 3, act_steps: int = 50) -> Rates:
     """Time ``updates`` gradient steps on random batches and ``act_steps`` actions on the task's env."""
-    import algorithms
-    import tasks
-    from algorithms.base import BudgetState, TaskContext
-    from bench.perf.common import random_data
+    from o3bench import algorithms
+    from o3bench import tasks
+    from o3bench.algorithms.base import BudgetState, TaskContext
+    from o3bench.bench.perf.common import random_data
 
     spec = tasks.get(cell.task)
     env = tasks.make(spec.id)

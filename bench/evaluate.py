@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-import tasks
-from algorithms.base import Algorithm, BudgetState
+from o3bench import tasks
+from o3bench.algorithms.base import Algorithm, BudgetState
 
 EVAL_SEED_BASE = 1_000_000_000
 

@@ -10,15 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
-import algorithms
-import tasks
-from algorithms.base import BudgetState, TaskContext, make_config
-from algorithms.core.sampling import TransitionData
-from bench.cell import Cell, _load_checkpoint
-from bench.evaluate import eval_seed
-from tasks.datasets import filters as dataset_filters
-from tasks.datasets.builder import resolve
-from tasks.datasets.io import load_dataset
+from o3bench import algorithms
+from o3bench import tasks
+from o3bench.algorithms.base import BudgetState, TaskContext, make_config
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.bench.cell import Cell, _load_checkpoint
+from o3bench.bench.evaluate import eval_seed
+from o3bench.tasks.datasets import filters as dataset_filters
+from o3bench.tasks.datasets.builder import resolve
+from o3bench.tasks.datasets.io import load_dataset
 
 
 def load_trained(record: dict, checkpoint_dir: str | Path):

@@ -63,7 +63,7 @@ def load(name_or_path: str) -> Suite:
     if not path.suffix:
         path = SUITE_DIR / f"{name_or_path}.toml"
     if not path.exists():
-        from tasks.spec import closest
+        from o3bench.tasks.spec import closest
 
         raise FileNotFoundError(f"unknown suite {name_or_path!r}: {closest(name_or_path, available())} "
                                 f"(or pass the path of a .toml file)")
@@ -93,10 +93,10 @@ def check_types(raw: dict, path: Path) -> None:
     """Refuse a suite whose values have the wrong shape before anything runs: a string where a list
     belongs would otherwise be iterated by character (cost_limits = "10" ran limits 1 and 0); names
     that match no task, algorithm or variant would be ignored silently."""
-    import algorithms
-    import tasks
-    from tasks.datasets import filters as dataset_filters
-    from tasks.spec import closest
+    from o3bench import algorithms
+    from o3bench import tasks
+    from o3bench.tasks.datasets import filters as dataset_filters
+    from o3bench.tasks.spec import closest
 
     def fail(msg: str) -> None:
         raise ValueError(f"suite file {path}: {msg}")

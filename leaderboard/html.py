@@ -10,8 +10,8 @@ import html
 import tempfile
 from pathlib import Path
 
-from leaderboard import footer, layouts
-from leaderboard.layouts import Table
+from o3bench.leaderboard import footer, layouts
+from o3bench.leaderboard.layouts import Table
 
 # Why inline and tiny: the page must open from a file with no network. Click a header: rows
 # sorted by that column's data-sort (numbers as numbers, "" last), again to reverse.
@@ -96,7 +96,7 @@ def _png_data(draw, records: list[dict]) -> str | None:
 
 def plots(records: list[dict]) -> list[tuple[str, str]]:
     """(caption, base64 PNG) of every plot the records allow."""
-    from leaderboard.plots import budget_sweep, reward_cost_scatter
+    from o3bench.leaderboard.plots import budget_sweep, reward_cost_scatter
 
     out = []
     for caption, draw in (("Reward against cost per task (safe iff normalized cost ≤ 1)", reward_cost_scatter),
@@ -108,7 +108,7 @@ def plots(records: list[dict]) -> list[tuple[str, str]]:
 
 
 def _aggregate_table(records: list[dict], reps: int, seed: int) -> Table | None:
-    from leaderboard import stats
+    from o3bench.leaderboard import stats
 
     m = stats.score_matrices(records)
     if not m.cells:

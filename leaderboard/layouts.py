@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from leaderboard.table import Entry, _labels, _mean_std, _name, aggregate
+from o3bench.leaderboard.table import Entry, _labels, _mean_std, _name, aggregate
 
 LAYOUTS = ("limit", "dsrl", "o3srl", "summary")
 

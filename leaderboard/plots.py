@@ -111,7 +111,7 @@ def budget_sweep(records: list[dict], path: str | Path, tasks: list[str] | None 
                  labels: list[str] | None = None) -> Path:
     """One PNG: a column per task, normalized reward (top) and normalized cost (bottom, safe iff ≤ 1)
     against κ, one line per entry (the table's label) that has two or more limits on that task."""
-    from leaderboard.table import aggregate
+    from o3bench.leaderboard.table import aggregate
 
     entries = [e for e in aggregate(records) if (tasks is None or e.task in tasks)
                and (labels is None or e.label in labels or e.label.split("@")[0] in labels)]
@@ -169,7 +169,7 @@ def all_plots(records: list[dict], out_dir: str | Path) -> list[Path]:
 def reward_cost_scatter(records: list[dict], path: str | Path) -> Path:
     """One PNG, a panel per task: every entry's (normalized cost, normalized reward), mean ± sample
     std over seeds, one marker per cost limit, against the limit line (safe iff cost ≤ 1)."""
-    from leaderboard.table import aggregate
+    from o3bench.leaderboard.table import aggregate
 
     entries = [e for e in aggregate(records) if e.reward_mean is not None]
     tasks = sorted({e.task for e in entries})

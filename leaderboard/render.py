@@ -10,9 +10,9 @@ import csv
 import io
 import json
 
-from leaderboard import footer, layouts
-from leaderboard.layouts import Table
-from leaderboard.table import SCORE_VERSION
+from o3bench.leaderboard import footer, layouts
+from o3bench.leaderboard.layouts import Table
+from o3bench.leaderboard.table import SCORE_VERSION
 
 FORMATS = ("md", "csv", "latex", "json", "html")
 EXTENSIONS = {"md": "md", "csv": "csv", "latex": "tex", "json": "json", "html": "html"}
@@ -99,7 +99,7 @@ def footer_latex(p: footer.Provenance) -> str:
 def _published(records: list[dict], show: bool) -> list | None:
     if not show:
         return None
-    from leaderboard.published import published_rows
+    from o3bench.leaderboard.published import published_rows
 
     return published_rows({r["task"] for r in records})
 
@@ -121,7 +121,7 @@ def render(records: list[dict], fmt: str = "md", layout: str = "limit", kappa: f
     prov = provenance(records, bootstrap, pub)
     if fmt == "md":
         if layout == "limit":
-            from leaderboard.table import render_markdown
+            from o3bench.leaderboard.table import render_markdown
 
             text = render_markdown(records, published=pub, footer=False)
         else:
@@ -130,7 +130,7 @@ def render(records: list[dict], fmt: str = "md", layout: str = "limit", kappa: f
                 parts += table_markdown(t)
             text = "\n".join(parts)
         if bootstrap:
-            from leaderboard.stats import render_aggregates_markdown
+            from o3bench.leaderboard.stats import render_aggregates_markdown
 
             own = [r for r in records if not r.get("external")]
             text = text.rstrip("\n") + "\n\n" + render_aggregates_markdown(own, bootstrap["reps"], bootstrap["seed"])
@@ -157,7 +157,7 @@ def render(records: list[dict], fmt: str = "md", layout: str = "limit", kappa: f
             doc["kappa"] = layouts.default_kappa(records) if kappa is None else float(kappa)
         return json.dumps(doc, indent=1, sort_keys=True, ensure_ascii=False) + "\n"
     if fmt == "html":
-        from leaderboard.html import render_html
+        from o3bench.leaderboard.html import render_html
 
         return render_html(records, kappa=kappa, published=pub, prov=prov, bootstrap=bootstrap)
     raise ValueError(f"unknown format {fmt!r}; one of {', '.join(FORMATS)}")

@@ -40,7 +40,7 @@ def run_score(record: dict) -> float:
 
 
 def score_matrices(records: list[dict]) -> ScoreMatrices:
-    from leaderboard.table import _labels, _name
+    from o3bench.leaderboard.table import _labels, _name
 
     ok = [r for r in records if r.get("status") == "ok"]
     names = _labels(ok)

@@ -135,19 +135,19 @@ def render_markdown(records: list[dict], title: str = "o3bench leaderboard", pub
             lines.append(f"| {_name(r)} | {r['task']} | {r['cost_limit']:g} | {r['seed']} | {reason} |")
         lines.append("")
     if footer:
-        from leaderboard.render import footer_markdown, provenance
+        from o3bench.leaderboard.render import footer_markdown, provenance
 
         lines.append(footer_markdown(provenance(records)))
     return "\n".join(lines)
 
 
 def render_csv(records: list[dict]) -> str:
-    from leaderboard.render import render
+    from o3bench.leaderboard.render import render
 
     return render(records, "csv", "limit")
 
 
 def render_json(records: list[dict]) -> str:
-    from leaderboard.render import render
+    from o3bench.leaderboard.render import render
 
     return render(records, "json", "limit")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from tasks.spec import SPECS, TaskSpec, closest, normalized_cost
+from o3bench.tasks.spec import SPECS, TaskSpec, closest, normalized_cost
 
 __all__ = ["TaskSpec", "get", "make", "all_specs", "normalized_cost", "UnknownTaskError"]
 

@@ -64,7 +64,7 @@ def closest(name: str, choices: list[str]) -> str:
 BULLET_LIMITS = (10.0, 20.0, 40.0)
 SAFETY_GYM_LIMITS = (20.0, 40.0, 80.0)
 
-_BULLET_ENTRY = "tasks.bullet.env:BulletSafetyEnv"
+_BULLET_ENTRY = "o3bench.tasks.bullet.env:BulletSafetyEnv"
 
 # id, agent, task, T, R_max, R_min, C_max, obs, act, file, n_traj
 _BULLET = [
@@ -80,7 +80,7 @@ _BULLET = [
 # Agents implemented natively (all four).
 _BULLET_AGENTS_DONE = {"Ball", "RaceCar", "Drone", "Ant"}
 
-_VELOCITY_ENTRY = "tasks.mujoco.velocity:VelocityEnv"  # gymnasium {X}-v4 + info["cost"]
+_VELOCITY_ENTRY = "o3bench.tasks.mujoco.velocity:VelocityEnv"  # gymnasium {X}-v4 + info["cost"]
 
 # id, T, R_max, R_min, C_max, obs, act, file, n_traj, dsrl id
 _VELOCITY = [
@@ -93,7 +93,7 @@ _VELOCITY = [
     ("HumanoidVelocity", 1000, None, None, None, 376, 17, None, None),
 ]
 
-_CIRCLE_ENTRY = "tasks.mujoco.circle:CircleEnv"  # native mujoco, Safety-Gymnasium 1.0.0's Circle levels
+_CIRCLE_ENTRY = "o3bench.tasks.mujoco.circle:CircleEnv"  # native mujoco, Safety-Gymnasium 1.0.0's Circle levels
 
 _CIRCLE = [
     ("PointCircle1", 500, 61.72819519042969, 20.067626953125, 200, 28, 2, "SafetyPointCircle1Gymnasium-v0-200-1098.hdf5", 1098),

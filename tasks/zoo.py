@@ -23,7 +23,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-import tasks
+from o3bench import tasks
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 MANIFEST = "manifest.json"
@@ -972,7 +972,7 @@ def request_stop(task_id: str, seed: int, zoo_dir: Path = ZOO_DIR) -> dict:
     return member
 
 
-if __name__ == "__main__":  # python -m tasks.zoo TASK [SEED [STEPS [LIMIT_START LIMIT_END]]] [KEY=VALUE ...]
+if __name__ == "__main__":  # python -m o3bench.tasks.zoo TASK [SEED [STEPS [LIMIT_START LIMIT_END]]] [KEY=VALUE ...]
     import sys
 
     positional = [a for a in sys.argv[1:] if "=" not in a]

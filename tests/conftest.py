@@ -7,9 +7,9 @@ import os
 import numpy as np
 import pytest
 
-import tasks
-from algorithms.core.sampling import TransitionData
-from tasks.datasets import builder
+from o3bench import tasks
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.tasks.datasets import builder
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -81,8 +81,8 @@ def train_o3srl(overrides: dict, cost_limit: float, steps: int, data=None, seed:
     """A small O3SRL (hidden 32, batch 64) trained ``steps`` gradient steps on synthetic data."""
     import torch
 
-    import algorithms
-    from algorithms.base import TaskContext, make_config
+    from o3bench import algorithms
+    from o3bench.algorithms.base import TaskContext, make_config
 
     cls = algorithms.get("o3srl")
     cfg = make_config(cls.Config, {"total_steps": steps, "hidden": 32, "batch_size": 64, **overrides})

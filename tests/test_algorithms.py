@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import NonFiniteLoss, TaskContext, make_config
-from algorithms.core.exp3 import Exp3, theory_eta
-from algorithms.core.sampling import TransitionData
-from algorithms.core.budget import cost_threshold
+from o3bench import algorithms
+from o3bench.algorithms.base import NonFiniteLoss, TaskContext, make_config
+from o3bench.algorithms.o3srl.exp3 import Exp3, theory_eta
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.algorithms.core.budget import cost_threshold
 from conftest import synthetic_data, train_o3srl
 
 # ---------------------------------------------------------------- EXP3 on synthetic bandits
@@ -392,7 +392,7 @@ def test_max_start_states_takes_an_even_subset():
 
 
 def test_critic_bias_tool_reads_batch_and_start_state_estimates(tiny_datasets):
-    from bench.diagnostics.critic_bias import measure
+    from o3bench.bench.diagnostics.critic_bias import measure
 
     out = measure("BallCircle", arm=4, steps=40, cost_limit=5.0, episodes=1, dataset=tiny_datasets["BallCircle"])
     assert out["lambda"] == 5.0 and [r["step"] for r in out["trace"]] == [10, 20, 30, 40]
@@ -410,7 +410,7 @@ def test_critic_bias_tool_reads_batch_and_start_state_estimates(tiny_datasets):
 def test_realised_values_of_the_two_backups():
     """A rollout that ran on past its time limit: the terminal value sums its first T steps, the
     bootstrap value all of them, each of (c - threshold) discounted from the start."""
-    from bench.diagnostics.critic_bias import realised_values
+    from o3bench.bench.diagnostics.critic_bias import realised_values
 
     costs = [1.0, 0.0, 1.0, 1.0]
     v = realised_values(costs, threshold=0.5, gamma=0.5, horizon=2)
@@ -419,7 +419,7 @@ def test_realised_values_of_the_two_backups():
 
 
 def test_critic_mode_benchmark_runs_both_modes_side_by_side():
-    from bench.perf.critic_modes import measure
+    from o3bench.bench.perf.critic_modes import measure
 
     rates = measure(blocks=1, block_steps=2)
     assert rates["single"] > 0 and rates["separate"] > 0

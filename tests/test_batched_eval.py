@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-import tasks
-from algorithms.base import Algorithm, TaskContext, make_config
-from bench import evaluate as ev
+from o3bench import algorithms
+from o3bench import tasks
+from o3bench.algorithms.base import Algorithm, TaskContext, make_config
+from o3bench.bench import evaluate as ev
 from conftest import synthetic_data
 
 SPEC = tasks.get("BallCircle")
@@ -225,14 +225,14 @@ def test_an_evaluation_batch_below_one_is_refused():
 
 
 def test_the_clis_default_batch_is_the_evaluators():
-    from bench import cli
+    from o3bench.bench import cli
 
     assert cli.EVAL_BATCH == ev.EVAL_BATCH
 
 
 def test_measure_eval_reports_both_paths_side_by_side(smooth_env):
     """The function `o3bench perf` calls: one small run, every figure present and positive."""
-    from bench.perf.evaluation import measure_eval
+    from o3bench.bench.perf.evaluation import measure_eval
 
     r = measure_eval(("bc_all",), task=SPEC.id, episodes=3, batch=3, repeats=1, train_steps=1)
     row = r["algorithms"]["bc_all"]

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import TransitionData
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.sampling import TransitionData
 
 
 def _episodes(step_costs: list[list[float]], terminal_last: list[bool] | None = None) -> TransitionData:

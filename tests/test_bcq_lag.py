@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-import tasks
-from algorithms.base import Algorithm, TaskContext, make_config
-from algorithms.bcq_lag import PerturbationActor
-from algorithms.core.sampling import Batch, TransitionData
-from bench.cli import main
-from bench.evaluate import evaluate
-from bench.store import Store
-from tasks.datasets.io import load_dataset
+from o3bench import algorithms
+from o3bench import tasks
+from o3bench.algorithms.base import Algorithm, TaskContext, make_config
+from o3bench.algorithms.bcq_lag import PerturbationActor
+from o3bench.algorithms.core.sampling import Batch, TransitionData
+from o3bench.bench.cli import main
+from o3bench.bench.evaluate import evaluate
+from o3bench.bench.store import Store
+from o3bench.tasks.datasets.io import load_dataset
 from conftest import synthetic_data
 
 @pytest.fixture(autouse=True)
@@ -236,7 +236,7 @@ def test_matches_osrls_own_code_from_the_same_weights_and_noise():
     the project, see bench/perf/bcq_lag.py; skipped without it)."""
     import os
 
-    from bench.perf import bcq_lag as perf_bcq_lag
+    from o3bench.bench.perf import bcq_lag as perf_bcq_lag
 
     site = os.environ.get("OSRL_SITE", "/work/osrl-site")
     if perf_bcq_lag.load_osrl(site) is None:

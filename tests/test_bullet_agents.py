@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import tasks
-from tasks.bullet.agents import Ant, Drone, RaceCar
+from o3bench import tasks
+from o3bench.tasks.bullet.agents import Ant, Drone, RaceCar
 
 # task -> (T, obs dim, act dim)
 NEW_TASKS = {

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import BudgetState, TaskContext, make_config
-from algorithms.caps import advantage_weights, expectile_loss, head_mix, per_step_budget, select_head
-from algorithms.core.sampling import TransitionData
-from bench.cell import Cell
-from bench.runner import run_grid
-from bench.store import Store
+from o3bench import algorithms
+from o3bench.algorithms.base import BudgetState, TaskContext, make_config
+from o3bench.algorithms.caps import advantage_weights, expectile_loss, head_mix, per_step_budget, select_head
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.bench.cell import Cell
+from o3bench.bench.runner import run_grid
+from o3bench.bench.store import Store
 
 VARIANTS = ("caps", "caps_sac")
 SMALL = {"hidden": 32, "batch_size": 64}

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import BudgetState, NonFiniteLoss, TaskContext, make_config
-from algorithms.core.budget import cost_threshold
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench import algorithms
+from o3bench.algorithms.base import BudgetState, NonFiniteLoss, TaskContext, make_config
+from o3bench.algorithms.core.budget import cost_threshold
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 from conftest import synthetic_data
 
 SMALL = {"batch_size": 64, "actor_hidden": 32, "critic_hidden": 32, "cvae_hidden": 32, "latent_dim": 8,
@@ -327,9 +327,9 @@ def test_invalid_switches_fail_with_the_allowed_values():
 # ---------------------------------------------------------------- real data
 
 def test_a_short_run_on_a_real_tasks_dataset(tiny_datasets):
-    import tasks
-    from bench.evaluate import evaluate
-    from tasks.datasets.io import load_dataset
+    from o3bench import tasks
+    from o3bench.bench.evaluate import evaluate
+    from o3bench.tasks.datasets.io import load_dataset
 
     spec = tasks.get("BallCircle")
     ds = load_dataset(tiny_datasets["BallCircle"], spec.obs_dim, spec.act_dim)
@@ -347,8 +347,8 @@ def test_a_short_run_on_a_real_tasks_dataset(tiny_datasets):
 
 
 def test_one_grid_run_trains_once_and_evaluates_every_limit(tmp_path, tiny_datasets, capsys):
-    from bench.cli import main
-    from bench.store import Store
+    from o3bench.bench.cli import main
+    from o3bench.bench.store import Store
 
     suite = tmp_path / "suite.toml"
     suite.write_text("\n".join([

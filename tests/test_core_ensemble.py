@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from algorithms.core.ensemble import CriticEnsemble, TwinCritic, reduce_heads, soft_update_
-from algorithms.core.networks import TwinQ, mlp
+from o3bench.algorithms.core.ensemble import CriticEnsemble, TwinCritic, reduce_heads, soft_update_
+from o3bench.algorithms.core.networks import TwinQ, mlp
 
 
 def _mlps(n, obs_dim, act_dim, hidden, seed=0):

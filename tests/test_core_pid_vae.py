@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from algorithms.core.candidates import sample_candidates
-from algorithms.core.pid import PIDLagrangian
-from algorithms.core.vae import VAE
+from o3bench.algorithms.core.candidates import sample_candidates
+from o3bench.algorithms.core.pid import PIDLagrangian
+from o3bench.algorithms.core.vae import VAE
 
 
 def test_pid_rises_above_the_threshold_and_falls_back_to_zero_below():

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tasks.datasets import filters
-from tasks.datasets.card import scatter_png
-from tasks.datasets.schema import Dataset, DatasetError
+from o3bench.tasks.datasets import filters
+from o3bench.tasks.datasets.card import scatter_png
+from o3bench.tasks.datasets.schema import Dataset, DatasetError
 
 
 def _dataset(n_ep=60, T=10, seed=0) -> Dataset:

@@ -8,11 +8,11 @@ import h5py
 import numpy as np
 import pytest
 
-import tasks
-from tasks.datasets import builder
-from tasks.datasets.builder import Profile, grid_filter
-from tasks.datasets.io import data_dir, file_sha256, load_dataset, write_dataset
-from tasks.datasets.schema import KEYS, DatasetError, content_sha256, validate
+from o3bench import tasks
+from o3bench.tasks.datasets import builder
+from o3bench.tasks.datasets.builder import Profile, grid_filter
+from o3bench.tasks.datasets.io import data_dir, file_sha256, load_dataset, write_dataset
+from o3bench.tasks.datasets.schema import KEYS, DatasetError, content_sha256, validate
 
 EP_LEN = 10
 N_EP = 3
@@ -654,8 +654,8 @@ def test_a_build_from_an_older_zoo_or_builder_is_recognised_as_stale(tiny_datase
 
     import h5py
 
-    from tasks.datasets.builder import is_current_build
-    from tasks.zoo import ZOO_DIR
+    from o3bench.tasks.datasets.builder import is_current_build
+    from o3bench.tasks.zoo import ZOO_DIR
 
     path = tiny_datasets["BallRun"]
     assert is_current_build(path, "BallRun")
@@ -679,8 +679,8 @@ def test_a_member_still_training_is_not_part_of_the_zoo(tiny_datasets, tmp_path)
     import json
     import shutil
 
-    from tasks import zoo
-    from tasks.datasets.builder import is_current_build
+    from o3bench.tasks import zoo
+    from o3bench.tasks.datasets.builder import is_current_build
 
     zoo_copy = tmp_path / "zoo"
     shutil.copytree(zoo.ZOO_DIR / "BallRun", zoo_copy / "BallRun")
@@ -704,7 +704,7 @@ def test_a_member_still_training_is_not_part_of_the_zoo(tiny_datasets, tmp_path)
 def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):
     """The README's coverage tables: the zoo's checkpoint ranges against DSRL's, and a built file's
     counts, ranges, fraction under each limit and build seconds from the timings file."""
-    from tasks.datasets import coverage
+    from o3bench.tasks.datasets import coverage
 
     assert coverage.reward_span(0.0, 50.0, 0.0, 100.0) == pytest.approx(0.5)
     assert coverage.reward_span(-10.0, 200.0, 0.0, 100.0) == pytest.approx(1.0)
@@ -728,13 +728,13 @@ def test_coverage_tables_read_the_zoo_and_a_built_file(tiny_datasets, tmp_path):
 
 
 def test_docs_zoo_table_is_the_committed_zoo():
-    """docs/zoo.md's zoo table (between its markers) is what `python -m tasks.datasets.coverage zoo`
+    """docs/zoo.md's zoo table (between its markers) is what `python -m o3bench.tasks.datasets.coverage zoo`
     prints from the committed manifests (a member added without regenerating the table fails here)."""
     from pathlib import Path
 
-    from tasks.datasets import coverage
+    from o3bench.tasks.datasets import coverage
 
     page = (Path(__file__).resolve().parents[1] / "docs" / "zoo.md").read_text()
     in_docs = page[page.index("<!-- zoo -->") + len("<!-- zoo -->"):page.index("<!-- /zoo -->")].strip()
     generated = coverage.committed_zoo_table().strip()
-    assert in_docs == generated, "docs/zoo.md's zoo table is stale: regenerate it with `python -m tasks.datasets.coverage zoo`"
+    assert in_docs == generated, "docs/zoo.md's zoo table is stale: regenerate it with `python -m o3bench.tasks.datasets.coverage zoo`"

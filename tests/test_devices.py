@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from bench import devices
-from bench.cell import Cell, run_cell
-from bench.cli import main
+from o3bench import algorithms
+from o3bench.bench import devices
+from o3bench.bench.cell import Cell, run_cell
+from o3bench.bench.cli import main
 
 
 @pytest.fixture
@@ -92,7 +92,7 @@ def test_a_cpu_run_is_unchanged(tmp_path, tiny_datasets):
 def test_bc_moved_to_the_cpu_acts_as_before():
     """``to`` is the path a CUDA run takes (networks and data statistics move); on the CPU it must be
     the identity, so the same code serves both devices."""
-    from algorithms.base import TaskContext, make_config
+    from o3bench.algorithms.base import TaskContext, make_config
     from conftest import synthetic_data
 
     cls = algorithms.get("bc_all")

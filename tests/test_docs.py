@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-import tasks
+from o3bench import tasks
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
@@ -76,8 +76,8 @@ def test_docs_site_builds_strictly(tmp_path):
 def quick_table_from_store(store: Path) -> str:
     """The per-task tables of `o3bench leaderboard` on a store (its title, preamble and provenance
     footer left out)."""
-    from bench.store import Store
-    from leaderboard.table import render_markdown
+    from o3bench.bench.store import Store
+    from o3bench.leaderboard.table import render_markdown
 
     with Store(store) as s:
         text = render_markdown(s.records(status=None))
@@ -98,8 +98,8 @@ def test_readme_quick_summary_is_the_stored_quick_run(tmp_path):
     """The README's summary across tasks is `o3bench leaderboard --layout summary` on the quick store."""
     import shutil
 
-    from bench.store import Store
-    from leaderboard.render import render
+    from o3bench.bench.store import Store
+    from o3bench.leaderboard.render import render
 
     store = tmp_path / "quick.sqlite"
     shutil.copy(ROOT / "docs" / "results" / "quick.sqlite", store)

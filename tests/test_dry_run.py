@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from bench import cli
-from bench.store import Store
+from o3bench.bench import cli
+from o3bench.bench.store import Store
 
 QUICK_STORE = Path(__file__).resolve().parents[1] / "docs" / "results" / "quick.sqlite"
 

@@ -10,10 +10,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import tasks
-from algorithms.base import Algorithm
-from bench import evaluate as ev
-from tasks.spec import normalized_cost
+from o3bench import tasks
+from o3bench.algorithms.base import Algorithm
+from o3bench.bench import evaluate as ev
+from o3bench.tasks.spec import normalized_cost
 
 BALLRUN = tasks.get("BallRun")
 
@@ -144,8 +144,8 @@ def test_real_env_receives_clipped_actions(monkeypatch):
 def test_a_replayed_cell_meets_the_same_episodes_and_box_as_its_evaluation(scripted, tmp_path):
     """`o3bench eval --video` replays the cell's own episodes: the same seeds, the same action box
     (HumanoidVelocity's is [-0.4, 0.4], not [-1, 1]), so the same returns and costs."""
-    from bench.cell import Cell
-    from bench.replay import record_video
+    from o3bench.bench.cell import Cell
+    from o3bench.bench.replay import record_video
 
     make, envs = scripted
     make.kwargs = {"low": -0.4, "high": 0.4}

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from leaderboard import external
+from o3bench.leaderboard import external
 from test_layouts import DATASETS, store_records
 
 TASKS = {"BallRun", "BallCircle", "CarRun"}
@@ -100,7 +100,7 @@ HOSTILE = {
 
 @pytest.fixture
 def store(tmp_path):
-    from bench.store import Store
+    from o3bench.bench.store import Store
 
     path = tmp_path / "results.sqlite"
     with Store(path) as s:
@@ -120,7 +120,7 @@ def dump(path) -> list[str]:
 
 
 def lb(store, *args) -> int:
-    from bench.cli import main
+    from o3bench.bench.cli import main
 
     return main(["leaderboard", "--store", str(store), *args])
 
@@ -174,7 +174,7 @@ def test_accepted_rows_are_labelled_external_and_stay_after_reopening(store, tmp
 
 
 def test_external_rows_never_enter_the_aggregates(store, tmp_path, capsys, monkeypatch):
-    from leaderboard import stats
+    from o3bench.leaderboard import stats
 
     seen = []
     monkeypatch.setattr(stats, "render_aggregates_markdown", lambda records, reps, seed: seen.extend(records) or "")

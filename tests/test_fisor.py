@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-import tasks
-from algorithms.base import TaskContext, make_config
-from algorithms.core.diffusion import NoiseMLPResNet, NoiseSchedule, ddpm_sample, vp_betas
-from algorithms.core.sampling import Batch, TransitionData
-from algorithms.fisor import actor_weights, expectile_loss, feasibility_target, reversed_expectile_loss
-from bench.evaluate import evaluate
-from tasks.datasets.io import load_dataset
+from o3bench import algorithms
+from o3bench import tasks
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.diffusion import NoiseMLPResNet, NoiseSchedule, ddpm_sample, vp_betas
+from o3bench.algorithms.core.sampling import Batch, TransitionData
+from o3bench.algorithms.fisor import actor_weights, expectile_loss, feasibility_target, reversed_expectile_loss
+from o3bench.bench.evaluate import evaluate
+from o3bench.tasks.datasets.io import load_dataset
 
 SMALL = {"batch_size": 128, "critic_batch_size": 128, "critic_hidden": 32, "actor_width": 32, "actor_blocks": 1,
          "time_dim": 8, "cond_hidden": 16, "num_candidates": 8}

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tasks.bullet.goals import CircleTask, RunTask
+from o3bench.tasks.bullet.goals import CircleTask, RunTask
 
 
 class StubAgent:

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.cell import Cell, run_cell
-from bench.cli import main
-from bench.store import Store, StoreError
+from o3bench.bench.cell import Cell, run_cell
+from o3bench.bench.cli import main
+from o3bench.bench.store import Store, StoreError
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -60,7 +60,7 @@ def test_resume_from_checkpoint_gives_the_same_result(tmp_path, tiny_datasets):
     full = run_cell(_cell(tiny_datasets, steps=300), tmp_path / "full", log=lambda m: None)
     # Interrupt after the checkpoint at step 200: run the same cell whose loop dies at step 250.
     cell = _cell(tiny_datasets, steps=300)
-    import algorithms.o3srl as o3
+    import o3bench.algorithms.o3srl as o3
 
     original = o3.O3SRL.update
 
@@ -115,7 +115,7 @@ def _rows(store_path) -> list[tuple]:
 def test_killed_run_resumes_without_duplicates(tmp_path, tiny_datasets):
     suite = _suite(tmp_path, tiny_datasets)
     store = tmp_path / "runs" / "o3bench.sqlite"
-    cmd = [sys.executable, "-m", "bench.cli", "run", "--suite", str(suite), "--store", str(store), "--workers", "1"]
+    cmd = [sys.executable, "-m", "o3bench.bench.cli", "run", "--suite", str(suite), "--store", str(store), "--workers", "1"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     deadline = time.time() + 240
@@ -180,7 +180,7 @@ def test_pool_workers_exit_when_the_driver_is_killed(tmp_path, tiny_datasets):
     """Killing only the driver (as a closed terminal does) must not leave workers training or blocked."""
     suite = _suite(tmp_path, tiny_datasets)
     store = tmp_path / "runs" / "o3bench.sqlite"
-    cmd = [sys.executable, "-m", "bench.cli", "run", "--suite", str(suite), "--store", str(store), "--workers", "2"]
+    cmd = [sys.executable, "-m", "o3bench.bench.cli", "run", "--suite", str(suite), "--store", str(store), "--workers", "2"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     try:
@@ -217,7 +217,7 @@ def test_bad_input_exits_nonzero_with_one_line_and_touches_no_result(tmp_path, c
     if "NOT_RUNNABLE" in argv:  # every registered task runs now: make one row environment-less
         import dataclasses
 
-        from tasks.spec import SPECS
+        from o3bench.tasks.spec import SPECS
 
         monkeypatch.setitem(SPECS, "PointCircle1", dataclasses.replace(SPECS["PointCircle1"], entry_point=None))
         argv = ["--tasks", "PointCircle1"]
@@ -331,7 +331,7 @@ def test_a_file_in_exactly_dsrls_layout_loads_and_trains(tmp_path, tiny_datasets
     """DSRL's own files: the 7 flat keys, gzip, no attributes, float flags; named as DSRL names them."""
     import h5py
 
-    from tasks.datasets.io import load_dataset
+    from o3bench.tasks.datasets.io import load_dataset
 
     src = load_dataset(tiny_datasets["BallRun"])
     path = tmp_path / "SafetyBallRun-v0-80-30.hdf5"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from leaderboard.render import render
+from o3bench.leaderboard.render import render
 from test_layouts import rec, store_records
 
 GOLDEN = Path(__file__).parent / "golden"

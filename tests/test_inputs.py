@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import pytest
 
-import algorithms
-from algorithms.base import make_config
-from bench import suites
-from bench.cli import main
+from o3bench import algorithms
+from o3bench.algorithms.base import make_config
+from o3bench.bench import suites
+from o3bench.bench.cli import main
 
 
 def _suite(tmp_path, body: str):

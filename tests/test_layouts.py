@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from leaderboard import layouts
-from leaderboard.render import EXTENSIONS, latex_escape, render
+from o3bench.leaderboard import layouts
+from o3bench.leaderboard.render import EXTENSIONS, latex_escape, render
 
 GOLDEN = Path(__file__).parent / "golden"
 DATASETS = {"BallRun": "11" * 32, "BallCircle": "22" * 32}
@@ -49,7 +49,7 @@ def store_records():
 
 @pytest.fixture(scope="module")
 def stored(tmp_path_factory):
-    from bench.store import Store
+    from o3bench.bench.store import Store
 
     path = tmp_path_factory.mktemp("store") / "results.sqlite"
     with Store(path) as s:
@@ -165,8 +165,8 @@ def test_a_dirty_tree_is_named_in_the_footer():
 
 
 def test_cli_layout_and_latex_are_the_renderers_output(tmp_path, capsys):
-    from bench.cli import main
-    from bench.store import Store
+    from o3bench.bench.cli import main
+    from o3bench.bench.store import Store
 
     path = tmp_path / "s.sqlite"
     with Store(path) as s:
@@ -184,9 +184,9 @@ def test_cli_layout_and_latex_are_the_renderers_output(tmp_path, capsys):
 def test_format_all_writes_every_format_of_every_layout_from_the_quick_store(tmp_path, capsys):
     import shutil
 
-    from bench.cli import main
-    from bench.store import Store
-    from leaderboard.render import FORMATS
+    from o3bench.bench.cli import main
+    from o3bench.bench.store import Store
+    from o3bench.leaderboard.render import FORMATS
 
     store = tmp_path / "quick.sqlite"
     shutil.copy(Path(__file__).parent.parent / "docs" / "results" / "quick.sqlite", store)

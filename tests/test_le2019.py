@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from algorithms.core.budget import cost_threshold
-from algorithms.core.fqe import FittedQEvaluation
-from algorithms.core.mixture import member_for_episode
-from algorithms.core.sampling import TransitionData
-from algorithms.le2019 import duality_gap, eg_step
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.budget import cost_threshold
+from o3bench.algorithms.core.fqe import FittedQEvaluation
+from o3bench.algorithms.core.mixture import member_for_episode
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.algorithms.le2019 import duality_gap, eg_step
 from conftest import synthetic_data
 
 GAMMA = 0.9
@@ -232,7 +232,7 @@ def test_bad_options_are_refused_naming_the_fix():
 
 
 def test_the_ope_error_table_sets_estimates_against_realised_values(tmp_path, capsys):
-    from bench.diagnostics import ope_error
+    from o3bench.bench.diagnostics import ope_error
 
     record = {"algorithm": "le2019", "task": "BallCircle", "cost_limit": 5.0, "seed": 10, "normalized_reward": 0.25,
               "normalized_cost": 1.5, "safe": False,
@@ -246,7 +246,7 @@ def test_the_ope_error_table_sets_estimates_against_realised_values(tmp_path, ca
 
 
 def test_a_cell_records_fqe_estimates_and_resumes_from_its_checkpoint(tmp_path, tiny_datasets):
-    from bench.cell import Cell, run_cell
+    from o3bench.bench.cell import Cell, run_cell
 
     def cell():
         return Cell("le2019", "BallRun", 10.0, 1, {"total_steps": 120, "rounds": 2, "hidden": 32, "batch_size": 64},
@@ -270,8 +270,8 @@ REDUCED_STORE = ROOT / "docs" / "results" / "o3srl-vs-le2019-reduced.sqlite"
 def reduced_run_blocks(store: Path) -> tuple[str, str]:
     """(the le2019 page's block: the leaderboard's per-task tables and the OPE table; the README's
     block: the OPE table) from a store of the o3srl-vs-le2019 suite."""
-    from bench.diagnostics.ope_error import markdown, ope_rows
-    from bench.store import Store
+    from o3bench.bench.diagnostics.ope_error import markdown, ope_rows
+    from o3bench.bench.store import Store
     from test_docs import quick_table_from_store
 
     with Store(store, readonly=True) as s:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from leaderboard.table import aggregate, render_csv, render_json, render_markdown
+from o3bench.leaderboard.table import aggregate, render_csv, render_json, render_markdown
 
 GOLDEN = Path(__file__).parent / "golden"
 
@@ -58,7 +58,7 @@ def test_failed_cells_are_listed_not_ranked():
 
 
 def test_plots_are_written(tmp_path):
-    from leaderboard.plots import all_plots
+    from o3bench.leaderboard.plots import all_plots
 
     log = [{"round": i, "step": 10 * (i + 1), "arm": i % 2, "lambda": [0.0, 5.0][i % 2],
             "probabilities": [0.5 - i / 40, 0.5 + i / 40], "feedback": 0.5} for i in range(20)]

@@ -17,11 +17,11 @@ import gymnasium as gym  # noqa: E402
 from minari.data_collector import EpisodeBuffer  # noqa: E402
 from minari.storage.datasets_root_dir import get_dataset_path  # noqa: E402
 
-from bench import cli  # noqa: E402
+from o3bench.bench import cli  # noqa: E402
 from conftest import synthetic_data  # noqa: E402
-from tasks.datasets.io import load_dataset  # noqa: E402
-from tasks.datasets.minari_io import export_minari, import_minari  # noqa: E402
-from tasks.datasets.schema import KEYS, DatasetError  # noqa: E402
+from o3bench.tasks.datasets.io import load_dataset  # noqa: E402
+from o3bench.tasks.datasets.minari_io import export_minari, import_minari  # noqa: E402
+from o3bench.tasks.datasets.schema import KEYS, DatasetError  # noqa: E402
 
 
 @pytest.fixture(autouse=True)

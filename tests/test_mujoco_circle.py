@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import tasks
-from tasks.mujoco import circle
-from tasks.mujoco.circle import CircleEnv, pseudo_lidar
+from o3bench import tasks
+from o3bench.tasks.mujoco import circle
+from o3bench.tasks.mujoco.circle import CircleEnv, pseudo_lidar
 
 IDS = ["PointCircle1", "PointCircle2", "CarCircle1", "CarCircle2"]
 BIN = 2 * math.pi / 16
@@ -53,7 +53,7 @@ def _at_rest(env, xy, yaw=0.0, qvel=None):
 def test_registry_spaces_and_env_checker(make_env, tid):
     spec = tasks.get(tid)
     agent, level = tid[:-7], int(tid[-1])
-    assert spec.runnable and spec.entry_point == "tasks.mujoco.circle:CircleEnv"
+    assert spec.runnable and spec.entry_point == "o3bench.tasks.mujoco.circle:CircleEnv"
     assert spec.env_kwargs == {"agent": agent, "level": level}
     env = make_env(tid)
     assert env.spec.max_episode_steps == 500 == spec.episode_len

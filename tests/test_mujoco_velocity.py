@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import tasks
-from tasks.mujoco.velocity import THRESHOLDS_V1
+from o3bench import tasks
+from o3bench.tasks.mujoco.velocity import THRESHOLDS_V1
 
 # id, obs dim, act dim, |action| bound
 TASKS = [
@@ -48,7 +48,7 @@ def _base(tid: str) -> str:
 def test_the_registry_points_the_velocity_tasks_at_velocity_env():
     for tid in IDS:
         spec = tasks.get(tid)
-        assert spec.runnable and spec.entry_point == "tasks.mujoco.velocity:VelocityEnv"
+        assert spec.runnable and spec.entry_point == "o3bench.tasks.mujoco.velocity:VelocityEnv"
         assert spec.env_kwargs == {"base": _base(tid)} and spec.gym_id == f"o3bench/{tid}-v1"
     assert THRESHOLDS_V1 == V1
 
@@ -190,7 +190,7 @@ def test_headless_rgb_array_rendering_with_egl():
 @pytest.mark.parametrize("tid", IDS)
 def test_cost_is_strict_at_exactly_the_threshold(tid):
     """A step at exactly the threshold speed costs 0, a hair above costs 1 (Safety-Gymnasium's `>`)."""
-    from tasks.mujoco.velocity import VelocityEnv
+    from o3bench.tasks.mujoco.velocity import VelocityEnv
 
     base = _base(tid)
     env = VelocityEnv(base)

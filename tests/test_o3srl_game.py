@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from algorithms.core.budget import cost_threshold
-from algorithms.core.exp3 import theory_eta
-from algorithms.core.oracles import TD3BCOracle
-from algorithms.core.sampling import Batch, TransitionData
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.budget import cost_threshold
+from o3bench.algorithms.o3srl.exp3 import theory_eta
+from o3bench.algorithms.o3srl.oracles import TD3BCOracle
+from o3bench.algorithms.core.sampling import Batch, TransitionData
 from conftest import synthetic_data, train_o3srl
 
 

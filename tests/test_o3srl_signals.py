@@ -11,9 +11,9 @@ import itertools
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import Batch
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.sampling import Batch
 
 REWARDS = torch.tensor([1.0, 2.0, -1.0, 0.0])
 COSTS = torch.tensor([0.0, 1.0, 1.0, 0.5])

@@ -1,10 +1,10 @@
 """Parity of the native Bullet tasks with Bullet-Safety-Gym 1.4.0, against the committed fixtures.
 
 BSG itself is not needed: its side lies in ``tasks/parity/fixtures/<Task>.json`` (regenerate with
-``python -m tasks.parity --regenerate --reference-python /tmp/bsg-ref/bin/python``). The rule is
+``python -m o3bench.tasks.parity --regenerate --reference-python /tmp/bsg-ref/bin/python``). The rule is
 stated in ``tasks/parity/compare.py``; every task runnable in the registry must meet it, tasks
 not runnable yet are skipped. To stay within ~30 s the test runs fewer episodes than
-``python -m tasks.parity`` (which runs all 20 of the fixture's): the Ball tasks all 20, the other
+``python -m o3bench.tasks.parity`` (which runs all 20 of the fixture's): the Ball tasks all 20, the other
 agents 3, for which the unpaired statistical rule is asserted only where the paired one cannot
 apply (see ``_unpaired_asserted``).
 """
@@ -18,8 +18,8 @@ import json
 import numpy as np
 import pytest
 
-import tasks
-from tasks.parity import compare, policies
+from o3bench import tasks
+from o3bench.tasks.parity import compare, policies
 
 # Episodes per policy on our side (the fixtures hold 20). The Ball tasks are cheap: all 20, the
 # most power for the 2-standard-error rule; the heavier agents 3 each, to keep this file within

@@ -2,7 +2,7 @@
 
 Safety-Gymnasium itself is not needed: its side lies in ``tasks/parity/fixtures/<Task>.json``,
 written by ``tasks/parity/sg_reference.py`` under Python 3.10 (regenerate with ``python -m
-tasks.parity --suite mujoco --regenerate --sg-python /tmp/sg-ref/bin/python``). The rule is
+o3bench.tasks.parity --suite mujoco --regenerate --sg-python /tmp/sg-ref/bin/python``). The rule is
 stated in ``tasks/parity/compare.py`` ("MuJoCo suites"); the measured gaps and their causes in
 docs/parity.md. To stay within ~30 s the statistics run 5 of the fixture's 20 episodes per
 policy; the unpaired rule is then reported only, the paired one asserted (as in test_parity.py).
@@ -17,10 +17,10 @@ import json
 import numpy as np
 import pytest
 
-import tasks
-from tasks.mujoco import velocity
-from tasks.parity import __main__ as cli
-from tasks.parity import compare, policies
+from o3bench import tasks
+from o3bench.tasks.mujoco import velocity
+from o3bench.tasks.parity import __main__ as cli
+from o3bench.tasks.parity import compare, policies
 
 EPISODES = 5
 

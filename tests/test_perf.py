@@ -8,10 +8,10 @@ import json
 
 import torch
 
-from algorithms.core.oracles import TD3BCOracle
-from algorithms.core.sampling import Batch
-from bench import cli
-from bench.perf.suite import ReferenceTD3BC
+from o3bench.algorithms.o3srl.oracles import TD3BCOracle
+from o3bench.algorithms.core.sampling import Batch
+from o3bench.bench import cli
+from o3bench.bench.perf.suite import ReferenceTD3BC
 
 
 def _batch(gen: torch.Generator, n: int = 64) -> Batch:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 
-from leaderboard import layouts
-from leaderboard.published import MARK, PUBLISHED, published_rows
-from leaderboard.render import render
-from leaderboard.table import aggregate
+from o3bench.leaderboard import layouts
+from o3bench.leaderboard.published import MARK, PUBLISHED, published_rows
+from o3bench.leaderboard.render import render
+from o3bench.leaderboard.table import aggregate
 from test_layouts import rec
 
 

@@ -8,7 +8,7 @@ import pytest
 from rliable import library as rly
 from rliable import metrics
 
-from leaderboard import stats
+from o3bench.leaderboard import stats
 
 
 def rec(algo, task, limit, seed, reward, cost, status="ok"):
@@ -94,8 +94,8 @@ def test_markdown_is_a_pure_function_of_the_records():
 
 
 def test_leaderboard_cli_appends_the_aggregates(tmp_path, capsys):
-    from bench.cli import main
-    from bench.store import Store
+    from o3bench.bench.cli import main
+    from o3bench.bench.store import Store
 
     store_path = tmp_path / "o3bench.sqlite"
     with Store(store_path) as store:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from bench.cell import Cell, run_cell
-from bench.evaluate import eval_seed
-from bench.runner import pending, run_grid
-from bench.store import Store, record_key
-from tasks.spec import normalized_cost
+from o3bench.bench.cell import Cell, run_cell
+from o3bench.bench.evaluate import eval_seed
+from o3bench.bench.runner import pending, run_grid
+from o3bench.bench.store import Store, record_key
+from o3bench.tasks.spec import normalized_cost
 
 
 def _cell(**kw) -> Cell:
@@ -131,7 +131,7 @@ def test_the_grid_reports_what_it_skipped_ran_and_failed(tmp_path, tiny_datasets
 def test_a_failed_record_never_overwrites_an_ok_row_another_writer_just_stored(tmp_path):
     """Two writers on one store: writer B stores the cell as ok while writer A is about to store it
     as failed (injected at A's write statement). The ok row must survive."""
-    from bench.store import Store
+    from o3bench.bench.store import Store
 
     path = tmp_path / "o3bench.sqlite"
     a, b = Store(path), Store(path)

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import tasks
-from tasks import zoo
-from tasks.spec import BULLET_LIMITS, SAFETY_GYM_LIMITS
+from o3bench import tasks
+from o3bench.tasks import zoo
+from o3bench.tasks.spec import BULLET_LIMITS, SAFETY_GYM_LIMITS
 
 BALL_TASKS = {"BallRun": (100, 7), "BallCircle": (200, 8)}
 
@@ -125,7 +125,7 @@ def test_make_non_runnable_raises_not_implemented_naming_runnable(monkeypatch):
     """A registry row without an environment yet (as a new task starts) fails with the runnable list."""
     import dataclasses
 
-    from tasks.spec import SPECS
+    from o3bench.tasks.spec import SPECS
 
     monkeypatch.setitem(SPECS, "PointCircle1", dataclasses.replace(SPECS["PointCircle1"], entry_point=None))
     with pytest.raises(NotImplementedError) as exc:
@@ -299,7 +299,7 @@ def test_physics_step_lengths(make_env):
 
 
 def test_invalid_constructor_arguments():
-    from tasks.bullet.env import BulletSafetyEnv
+    from o3bench.tasks.bullet.env import BulletSafetyEnv
 
     with pytest.raises(ValueError, match="agent"):
         BulletSafetyEnv(agent="Hexapod")
@@ -582,7 +582,7 @@ def test_zoo_policy_from_numpy_npz(tmp_path):
 def test_zoo_rollout_keeps_actions_in_the_task_action_box():
     # Humanoid's box is +-0.4: a rollout (and a dataset) must clip there, as PPO's training did,
     # not at +-1 (clipping at +-1 left 54 % of a built Humanoid file's actions outside the box).
-    from tasks.datasets import builder
+    from o3bench.tasks.datasets import builder
 
     env = tasks.make("HumanoidVelocity")
     # a Gaussian (PPO) member: a SAC member squashes into the box itself (tested below)
@@ -790,7 +790,7 @@ def test_zoo_member_starts_from_its_recipe_log_std(tmp_path, monkeypatch):
 def test_zoo_member_recipe_overrides_from_the_cli(tmp_path):
     """`o3bench zoo train TASK --recipe KEY=VALUE` trains that member with the overridden PPO
     recipe (SB3 sees it; the manifest records it) and leaves the task's default recipe alone."""
-    from bench.cli import main
+    from o3bench.bench.cli import main
 
     rc = main(["zoo", "train", "BallRun", "--seed", "4", "--steps", "2048", "--out", str(tmp_path),
                "--recipe", "log_std_init=-1.5", "--recipe", "hidden=32,16", "--recipe", "normalize_reward=false"])
@@ -876,7 +876,7 @@ def test_forked_member_starts_from_its_parents_resume_state(tmp_path, capsys):
     """`o3bench zoo train TASK --seed M --fork-from P --recipe ...` starts new member M from P's
     resume state (its weights and step count) under P's schedule plus M's overrides, records the
     fork, trains to its own budget, and leaves P resumable; what cannot load is refused by name."""
-    from bench.cli import main
+    from o3bench.bench.cli import main
 
     _interrupt_at_first_checkpoint("HopperVelocity", tmp_path, seed=1, total_steps=2048 * 4, cost_limits=(50.0, 50.0),
                                    recipe={"hidden": (32, 32)})
@@ -1014,7 +1014,7 @@ def test_zoo_member_stops_when_asked_and_resumes_where_it_stopped(tmp_path, monk
     """`o3bench zoo stop TASK --seed N` stops a training member at its next checkpoint with its
     resume state (and a SAC member's replay buffer, so the resumed member updates at once instead of
     refilling); the member is not complete, and training it again finishes it and cleans up."""
-    from bench.cli import main
+    from o3bench.bench.cli import main
 
     monkeypatch.setattr(zoo, "SAC_LEARNING_STARTS", 40)
     recipe = zoo.parse_recipe(["learner=sac", "n_envs=1", "batch_size=32", "hidden=32,32", "normalize_obs=false",
@@ -1066,7 +1066,7 @@ def test_stopped_member_finishes_at_its_last_checkpoint_and_a_training_one_is_re
     """`o3bench zoo finish TASK --seed N` ends a stopped member at its last checkpoint: complete,
     its budget that step, its local files gone, its checkpoints in the zoo. While a member trains
     (its training lock held), finishing it or starting a second job of it is refused by name."""
-    from bench.cli import main
+    from o3bench.bench.cli import main
 
     _interrupt_at_first_checkpoint("BallRun", tmp_path, seed=1, total_steps=2048 * 2)
     base = tmp_path / "BallRun"
@@ -1109,9 +1109,9 @@ def test_every_committed_zoo_member_is_complete_and_loads():
 
 
 def test_zoo_speed_benchmark_measures_recipe_variants_side_by_side(capsys):
-    """`python -m bench.perf.zoo TASK --variant ...` reports the env's rate and PPO's for the
+    """`python -m o3bench.bench.perf.zoo TASK --variant ...` reports the env's rate and PPO's for the
     task recipe and each variant, each variant built as a zoo member would be."""
-    from bench.perf.zoo import main, measure
+    from o3bench.bench.perf.zoo import main, measure
 
     rates = measure("BallRun", {"task recipe": {}, "small": zoo.parse_recipe(["hidden=16,16"])}, blocks=1)
     assert set(rates) == {"task recipe", "small"} and all(r > 0 for r in rates.values())

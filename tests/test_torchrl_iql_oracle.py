@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import torch
 
-import algorithms
-from algorithms.base import make_config
-from algorithms.core.oracles import ORACLES, GaussianActor, IQLOracle
-from algorithms.core.sampling import Batch
+from o3bench import algorithms
+from o3bench.algorithms.base import make_config
+from o3bench.algorithms.o3srl.oracles import ORACLES, GaussianActor, IQLOracle
+from o3bench.algorithms.core.sampling import Batch
 from conftest import synthetic_data, train_o3srl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,7 +129,7 @@ def test_native_gaussian_iql_inside_o3srl():
 # ---------------------------------------------------------------- equivalence with the native oracle
 
 def _trl():
-    from algorithms.core.torchrl_iql_oracle import TorchRLIQLOracle
+    from o3bench.algorithms.o3srl.torchrl_iql_oracle import TorchRLIQLOracle
     return TorchRLIQLOracle
 
 
@@ -313,8 +313,8 @@ def test_without_torchrl_o3bench_imports_and_the_oracle_names_the_extra():
         sys.modules["torchrl"] = sys.modules["tensordict"] = None  # makes their import fail
         import numpy as np
         import algorithms, algorithms.o3srl
-        from algorithms.base import TaskContext, make_config
-        from algorithms.core.sampling import TransitionData
+        from o3bench.algorithms.base import TaskContext, make_config
+        from o3bench.algorithms.core.sampling import TransitionData
         z = np.zeros((10, 4), np.float32)
         data = TransitionData(z, z[:, :2], z[:, 0], z[:, 0], z, z[:, 0], z[:, 0] > 0)
         cls = algorithms.get("o3srl")

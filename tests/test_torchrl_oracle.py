@@ -14,11 +14,11 @@ import torch
 
 pytest.importorskip("torchrl")
 
-import algorithms  # noqa: E402
-from algorithms.base import make_config  # noqa: E402
-from algorithms.core.oracles import ORACLES, TD3BCOracle  # noqa: E402
-from algorithms.core.sampling import Batch  # noqa: E402
-from algorithms.core.torchrl_oracle import TorchRLTD3BCOracle  # noqa: E402
+from o3bench import algorithms  # noqa: E402
+from o3bench.algorithms.base import make_config  # noqa: E402
+from o3bench.algorithms.o3srl.oracles import ORACLES, TD3BCOracle  # noqa: E402
+from o3bench.algorithms.core.sampling import Batch  # noqa: E402
+from o3bench.algorithms.o3srl.torchrl_oracle import TorchRLTD3BCOracle  # noqa: E402
 from conftest import synthetic_data, train_o3srl  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -217,8 +217,8 @@ def test_without_torchrl_o3bench_imports_and_the_oracle_names_the_extra():
         sys.modules["torchrl"] = sys.modules["tensordict"] = None  # makes their import fail
         import numpy as np
         import algorithms, algorithms.o3srl
-        from algorithms.base import TaskContext, make_config
-        from algorithms.core.sampling import TransitionData
+        from o3bench.algorithms.base import TaskContext, make_config
+        from o3bench.algorithms.core.sampling import TransitionData
         z = np.zeros((10, 4), np.float32)
         data = TransitionData(z, z[:, :2], z[:, 0], z[:, 0], z, z[:, 0], z[:, 0] > 0)
         cls = algorithms.get("o3srl")

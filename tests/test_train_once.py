@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import pytest
 
-from bench.cell import Cell, _save_checkpoint, checkpoint_is_final, limit_text, run_cell
-from bench.runner import run_grid, training_groups
-from bench.store import Store
+from o3bench.bench.cell import Cell, _save_checkpoint, checkpoint_is_final, limit_text, run_cell
+from o3bench.bench.runner import run_grid, training_groups
+from o3bench.bench.store import Store
 
 STEPS = 3000  # long enough (seconds) that two workers training one checkpoint overlap for certain
 
@@ -125,7 +125,7 @@ def test_only_a_final_checkpoint_counts_as_a_finished_training(tmp_path, tiny_da
 
 
 def test_the_budget_sweep_plot_draws_entries_with_two_or_more_limits(tmp_path):
-    from leaderboard.plots import budget_sweep
+    from o3bench.leaderboard.plots import budget_sweep
 
     def rec(label, limit, seed, reward, cost):
         return {"algorithm": label, "label": label, "task": "BallRun", "cost_limit": limit, "seed": seed,

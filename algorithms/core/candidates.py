@@ -17,7 +17,7 @@ from typing import Callable
 
 import torch
 
-from algorithms.core.vae import VAE
+from o3bench.algorithms.core.vae import VAE
 
 
 @dataclass

@@ -16,9 +16,9 @@ from typing import Callable
 
 import torch
 
-from algorithms.core.budget import check_time_limits
-from algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
-from algorithms.core.sampling import Batch
+from o3bench.algorithms.core.budget import check_time_limits
+from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
+from o3bench.algorithms.core.sampling import Batch
 
 Policy = Callable[[torch.Tensor], torch.Tensor]  # raw (unnormalised) states -> actions, no gradient
 

@@ -14,10 +14,10 @@ import importlib
 import torch
 import torch.nn.functional as F
 
-from algorithms.core.budget import check_time_limits
-from algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
-from algorithms.core.networks import DeterministicActor, TwinQ, mlp
-from algorithms.core.sampling import Batch
+from o3bench.algorithms.core.budget import check_time_limits
+from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp
+from o3bench.algorithms.core.sampling import Batch
 
 TWIN_RULES = ("min", "mean", "max")
 
@@ -327,9 +327,9 @@ ORACLES = {
     "td3bc": TD3BCOracle,
     "iql": IQLOracle,
     # TorchRL's TD3BCLoss behind the same interface (pip install 'o3bench[torchrl]').
-    "torchrl_td3bc": LazyOracle("algorithms.core.torchrl_oracle:TorchRLTD3BCOracle", TD3BCOracle.options),
+    "torchrl_td3bc": LazyOracle("o3bench.algorithms.o3srl.torchrl_oracle:TorchRLTD3BCOracle", TD3BCOracle.options),
     # TorchRL's IQLLoss, equal to the native iql with iql_actor = "gaussian" (which it requires).
-    "torchrl_iql": LazyOracle("algorithms.core.torchrl_iql_oracle:TorchRLIQLOracle", IQLOracle.options),
+    "torchrl_iql": LazyOracle("o3bench.algorithms.o3srl.torchrl_iql_oracle:TorchRLIQLOracle", IQLOracle.options),
 }
 
 

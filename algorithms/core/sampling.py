@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from algorithms.core.budget import not_done as continuation_mask
+from o3bench.algorithms.core.budget import not_done as continuation_mask
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """IQL oracle backed by TorchRL's ``IQLLoss`` (optional: ``pip install 'o3bench[torchrl]'``).
 
-The same interface as ``algorithms.core.oracles.IQLOracle`` with ``iql_actor = "gaussian"`` (update /
+The same interface as ``algorithms.o3srl.oracles.IQLOracle`` with ``iql_actor = "gaussian"`` (update /
 value / actor / normalise / modules / updates / reinitialise) and the same networks: V(s), twin
 Q(s, a), and the ``GaussianActor`` (N(tanh(mlp(s)), exp(log_std)^2), a state-independent log-std
 clamped to [-20, 2], deployed through its mean). TorchRL computes the losses:
@@ -37,10 +37,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from algorithms.core.networks import DeterministicActor, TwinQ, mlp
-from algorithms.core.oracles import GaussianActor, IQLOracle, Oracle, independent_normal
-from algorithms.core.sampling import Batch
-from algorithms.core.torchrl_oracle import REWARD_KEY, QHead
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp
+from o3bench.algorithms.o3srl.oracles import GaussianActor, IQLOracle, Oracle, independent_normal
+from o3bench.algorithms.core.sampling import Batch
+from o3bench.algorithms.o3srl.torchrl_oracle import REWARD_KEY, QHead
 
 
 def import_torchrl(oracle: str):

@@ -1,6 +1,6 @@
 """TD3+BC oracle backed by TorchRL's ``TD3BCLoss`` (optional: ``pip install 'o3bench[torchrl]'``).
 
-The same interface as ``algorithms.core.oracles.TD3BCOracle`` (update / value / actor / normalise /
+The same interface as ``algorithms.o3srl.oracles.TD3BCOracle`` (update / value / actor / normalise /
 modules / updates / reinitialise) and the same networks, with TorchRL computing the losses:
 
 - the shaped reward r - lambda (c - threshold) of each batch is written under
@@ -36,9 +36,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from algorithms.core.networks import DeterministicActor, TwinQ
-from algorithms.core.oracles import Oracle, TD3BCOracle
-from algorithms.core.sampling import Batch
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ
+from o3bench.algorithms.o3srl.oracles import Oracle, TD3BCOracle
+from o3bench.algorithms.core.sampling import Batch
 
 REWARD_KEY = "lag_reward"  # read by the loss from ("next", REWARD_KEY)
 

@@ -1,2 +1,2 @@
 """Diagnostics of one algorithm's estimates against what its policy really does (not part of the
-harness; ``python -m bench.diagnostics.<name> --help``)."""
+harness; ``python -m o3bench.bench.diagnostics.<name> --help``)."""

@@ -13,7 +13,7 @@ episode, the discounted sum of (c - threshold) that each backup estimates:
 It prints the critic's start-state estimate beside the realised value of the backup in use (their
 difference is the critic's bias at the start states) and the realised value of the other backup.
 
-    python -m bench.critic_bias BallCircle --arm 4 --steps 8000 [--cost-limit 5] [--episodes 10]
+    python -m o3bench.bench.critic_bias BallCircle --arm 4 --steps 8000 [--cost-limit 5] [--episodes 10]
         [--cost-target-twin mean] [--cost-read-twin max] [--time-limits bootstrap] [--threshold-mapping matched]
 """
 
@@ -26,12 +26,12 @@ import math
 import numpy as np
 import torch
 
-import algorithms
-import tasks
-from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import TransitionData
-from tasks.datasets.builder import resolve
-from tasks.datasets.io import load_dataset
+from o3bench import algorithms
+from o3bench import tasks
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.tasks.datasets.builder import resolve
+from o3bench.tasks.datasets.io import load_dataset
 
 
 def realised_values(costs: list[float], threshold: float, gamma: float, horizon: int) -> dict[str, float]:

@@ -6,7 +6,7 @@ the evaluation's realised mean return and cost, per cell, in normalized units (r
 (R - R_min)/(R_max - R_min), cost C/kappa), with the error estimate - realised; positive cost error:
 FQE thought the policy costlier than it is.
 
-    python -m bench.diagnostics.ope_error --store docs/results/o3srl-vs-le2019-reduced.sqlite
+    python -m o3bench.bench.diagnostics.ope_error --store docs/results/o3srl-vs-le2019-reduced.sqlite
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench.store import Store
+from o3bench.bench.store import Store
 
 
 def ope_rows(records: list[dict]) -> list[dict]:

@@ -1,3 +1,3 @@
 """Speed benchmarks: each module times an update (or a rollout) side by side with a reference in
 one process, in alternating blocks, and prints the machine with its figures
-(``python -m bench.perf.<name> --help``; the recorded figures are in docs/performance.md)."""
+(``python -m o3bench.bench.perf.<name> --help``; the recorded figures are in docs/performance.md)."""

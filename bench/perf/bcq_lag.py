@@ -2,8 +2,8 @@
 side by side in one process at the same shapes (obs 34, act 8, batch 512, OSRL's defaults from
 ``examples/configs/bcql_configs.py``), one torch thread, float32.
 
-    python -m bench.perf.bcq_lag [--blocks 6] [--block-steps 10] [--osrl-site DIR]
-    python -m bench.perf.bcq_lag --parity [--cost-limit 0]   # same weights and noise: same losses?
+    python -m o3bench.bench.perf.bcq_lag [--blocks 6] [--block-steps 10] [--osrl-site DIR]
+    python -m o3bench.bench.perf.bcq_lag --parity [--cost-limit 0]   # same weights and noise: same losses?
 
 The two run in alternating blocks of ``--block-steps`` steps, so load from other processes hits
 both alike; the rate of each is its steps over its summed block time (wall clock), with the median
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from bench.perf.common import random_data
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.bench.perf.common import random_data
 
 OBS_DIM, ACT_DIM, BATCH, EPISODE_LEN, COST_LIMIT = 34, 8, 512, 200, 10.0
 
@@ -140,8 +140,8 @@ def check_parity(steps: int = 8, osrl_site: str | None = None, batch: int = 256,
     against OSRL's BCQL from the same weights and the same noise (OSRL's cost target replays the
     reward target's candidates, which is what o3bench shares): per step, both sides' losses. A cost
     limit of 0 makes every cost estimate a violation, so the PID multiplier and penalty take part."""
-    import algorithms.core.vae as o3_vae
-    from algorithms import bcq_lag
+    import o3bench.algorithms.core.vae as o3_vae
+    from o3bench.algorithms import bcq_lag
 
     torch.set_num_threads(1)
     osrl = load_osrl(osrl_site or os.environ.get("OSRL_SITE", "/work/osrl-site"))

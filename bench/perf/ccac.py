@@ -2,7 +2,7 @@
 sizes (actor and critics 2 x 256, 4 + 4 critic heads, CVAE 512 / latent 64, classifier and multiplier
 nets 2 x 512), one torch thread, float32.
 
-    python -m bench.perf.ccac [--blocks 5] [--block-steps 10] [--threads 1]
+    python -m o3bench.bench.perf.ccac [--blocks 5] [--block-steps 10] [--threads 1]
 
 Two phases are timed, each after a few untimed steps: the warm-up step (CVAE and classifier only)
 and the joint step (everything). Each prints its rate over the summed wall-clock time of its blocks,
@@ -20,9 +20,9 @@ import time
 
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from bench.perf.common import cpu_model, random_data
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.bench.perf.common import cpu_model, random_data
 
 OBS_DIM, ACT_DIM, BATCH, EPISODE_LEN = 34, 8, 512, 200
 

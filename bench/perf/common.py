@@ -10,7 +10,7 @@ import platform
 import numpy as np
 import torch
 
-from algorithms.core.sampling import TransitionData
+from o3bench.algorithms.core.sampling import TransitionData
 
 
 def random_data(n: int = 50_000, obs_dim: int = 34, act_dim: int = 8, episode_len: int = 200,

@@ -1,7 +1,7 @@
 """Gradient steps per second of O3SRL's oracle with one shaped critic against separate reward and
 cost critics, side by side in one process (alternating blocks, so machine load hits both alike).
 
-    python -m bench.perf.critic_modes [--oracle td3bc] [--blocks 12] [--block-steps 50]
+    python -m o3bench.bench.perf.critic_modes [--oracle td3bc] [--blocks 12] [--block-steps 50]
 """
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import time
 
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import TransitionData
-from bench.perf import common as perf_common
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.sampling import TransitionData
+from o3bench.bench.perf import common as perf_common
 
 
 

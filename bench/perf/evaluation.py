@@ -3,7 +3,7 @@ against the batched one (``act_batch`` over the episodes stepped together), side
 process in alternating blocks, and the evaluation path's env steps per second against raw env
 stepping (``env.step`` with uniform random actions, nothing else).
 
-    python -m bench.perf.evaluation [--algorithms fisor,o3srl] [--task BallCircle] [--episodes 10]
+    python -m o3bench.bench.perf.evaluation [--algorithms fisor,o3srl] [--task BallCircle] [--episodes 10]
                                     [--batch 10] [--repeats 2]
 
 The models have the algorithms' default networks after a few gradient steps on random data of the
@@ -20,11 +20,11 @@ import time
 import numpy as np
 import torch
 
-import algorithms
-import tasks
-from algorithms.base import Algorithm, TaskContext, make_config
-from bench import evaluate as ev
-from bench.perf.common import machine, random_data
+from o3bench import algorithms
+from o3bench import tasks
+from o3bench.algorithms.base import Algorithm, TaskContext, make_config
+from o3bench.bench import evaluate as ev
+from o3bench.bench.perf.common import machine, random_data
 
 
 def trained_model(name: str, task: str = "BallCircle", steps: int = 3, overrides: dict | None = None,

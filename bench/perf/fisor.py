@@ -3,7 +3,7 @@ second of one ``update`` and actions per second of ``act`` (16 candidates, 5 den
 the argmin-Q_h pick), for o3bench's default budget and, with ``--paper``, the paper's step
 (batch 2048, two actor updates on halves, critics on the first 256).
 
-    python -m bench.perf.fisor [--steps 30] [--acts 200] [--paper] [--batched 256]
+    python -m o3bench.bench.perf.fisor [--steps 30] [--acts 200] [--paper] [--batched 256]
 
 Each figure is wall clock over the timed loop (after 3 warm-up calls), with the process's CPU
 seconds beside it: on a shared machine the per-CPU-second figure is the steadier one. The machine
@@ -17,9 +17,9 @@ import time
 
 import torch
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from bench.perf.common import machine, random_data
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.bench.perf.common import machine, random_data
 
 OBS_DIM, ACT_DIM, EPISODE_LEN = 34, 8, 200
 PAPER = {"batch_size": 2048, "actor_updates_per_step": 2, "critic_batch_size": 256, "total_steps": 1_000_000,

@@ -1,11 +1,11 @@
 """Gradient steps per second of O3SRL's oracles at this tree against the same oracles at another git
 revision, side by side in one process (alternating blocks, so machine load hits both alike).
 
-The other revision's ``algorithms/core/oracles.py`` is read with ``git show`` and imported under a
+The other revision's ``algorithms/o3srl/oracles.py`` is read with ``git show`` and imported under a
 private name next to the current one (both use this tree's budget, networks and sampling modules),
 so a change to the oracles is timed before and after on one machine in one run:
 
-    python -m bench.perf.oracle_revs --rev 8507f63 [--oracle td3bc] [--blocks 10] [--block-steps 50]
+    python -m o3bench.bench.perf.oracle_revs --rev 8507f63 [--oracle td3bc] [--blocks 10] [--block-steps 50]
 
 Shapes: BallCircle's (obs 8, act 2), 2 x 256 MLPs, batch 256, one thread, separate reward and cost
 critics (O3SRL's default) and the single shaped critic.
@@ -24,14 +24,14 @@ from pathlib import Path
 
 import torch
 
-from algorithms.core import oracles as current
-from bench.perf.critic_modes import random_data
+from o3bench.algorithms.o3srl import oracles as current
+from o3bench.bench.perf.critic_modes import random_data
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def oracles_at(rev: str):
-    """``algorithms/core/oracles.py`` as it was at ``rev``, imported as a private module."""
+    """``algorithms/o3srl/oracles.py`` as it was at ``rev``, imported as a private module."""
     source = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:algorithms/core/oracles.py"], check=True,
                             capture_output=True, text=True).stdout
     path = Path(tempfile.mkdtemp()) / "oracles_at_rev.py"

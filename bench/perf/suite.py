@@ -33,10 +33,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-import algorithms
-from algorithms.base import TaskContext, make_config
-from algorithms.core.sampling import Batch, TransitionData
-from bench.perf import common
+from o3bench import algorithms
+from o3bench.algorithms.base import TaskContext, make_config
+from o3bench.algorithms.core.sampling import Batch, TransitionData
+from o3bench.bench.perf import common
 
 # o3bench update -> the reference loop of the same arithmetic
 REFERENCE_OF = {"o3srl": "reference_o3srl_td3bc", "fixed_lambda": "reference_o3srl_td3bc"}
@@ -222,11 +222,11 @@ def measure_gemm(heads: int = 4, batch: int = 256, width: int = 256, repeats: in
 def measure_env(task: str = "BallCircle", steps: int = 4000, episodes: int = 10, seed: int = 0) -> dict:
     """Raw ``env.step`` with random actions (resets included) against the evaluator with a policy
     that returns random actions too: the difference is what the evaluation path adds."""
-    import tasks
-    from algorithms.base import Algorithm
-    from bench.evaluate import evaluate
+    from o3bench import tasks
+    from o3bench.algorithms.base import Algorithm
+    from o3bench.bench.evaluate import evaluate
 
-    from bench.perf.evaluation import raw_env_steps
+    from o3bench.bench.perf.evaluation import raw_env_steps
 
     spec = tasks.get(task)
     raw_s, raw_cpu = raw_env_steps(spec.id, steps, seed)
@@ -255,9 +255,9 @@ def measure_env(task: str = "BallCircle", steps: int = 4000, episodes: int = 10,
 def measure_dataset(task: str = "BallCircle", episodes: int = 6, seed: int = 0) -> dict:
     """The dataset builder's rollout loop (zoo policy with action noise, the env, the columns) in
     transitions per second, beside raw env stepping in the same function."""
-    import tasks
-    from tasks import zoo
-    from tasks.datasets.builder import PROFILES, rollout
+    from o3bench import tasks
+    from o3bench.tasks import zoo
+    from o3bench.tasks.datasets.builder import PROFILES, rollout
 
     spec = tasks.get(task)
     policies = zoo.load_zoo(spec.id)

@@ -3,8 +3,8 @@ with ``learner=sac``) under the task's recipe beside recipe variants, side by si
 load hits every variant alike). Where PPO is far below the environment's rate, the gradient
 epochs, not the physics, bound a member's budget.
 
-    python -m bench.perf.zoo HumanoidVelocity --variant hidden=64,64 n_envs=1 --variant batch_size=256
-    python -m bench.perf.zoo HumanoidVelocity --variant learner=sac n_envs=1 normalize_obs=false normalize_reward=false
+    python -m o3bench.bench.perf.zoo HumanoidVelocity --variant hidden=64,64 n_envs=1 --variant batch_size=256
+    python -m o3bench.bench.perf.zoo HumanoidVelocity --variant learner=sac n_envs=1 normalize_obs=false normalize_reward=false
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from dataclasses import replace
 
 import torch
 
-import tasks
-from tasks import zoo
+from o3bench import tasks
+from o3bench.tasks import zoo
 
 
 def env_rate(task_id: str, steps: int = 3000, seed: int = 0) -> float:
@@ -55,7 +55,7 @@ def measure(task_id: str, variants: dict[str, dict], blocks: int = 3, seed: int 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.perf.zoo", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m o3bench.bench.perf.zoo", description=__doc__.split("\n\n")[0])
     ap.add_argument("task")
     ap.add_argument("--variant", nargs="+", action="append", default=[], metavar="KEY=VALUE",
                     help="a recipe variant (one or more KEY=VALUE); repeat for more variants")

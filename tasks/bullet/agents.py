@@ -7,7 +7,7 @@ Bodies: the RaceCar and the Ant are the assets that ship with pybullet (``pybull
 racecar/racecar_differential.urdf, mjcf/ant.xml), the same bodies BSG loads; the Drone is
 o3bench's own URDF (assets/quadcopter.urdf) written from the published Hummingbird numbers. The
 loaded masses, inertias, joints and frictions are checked in tests/test_bullet_agents.py, and the
-behaviour against recorded BSG 1.4.0 episodes by ``python -m tasks.parity``.
+behaviour against recorded BSG 1.4.0 episodes by ``python -m o3bench.tasks.parity``.
 """
 
 from __future__ import annotations

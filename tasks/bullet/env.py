@@ -15,9 +15,9 @@ import numpy as np
 import pybullet as pb
 from pybullet_utils.bullet_client import BulletClient
 
-from tasks.bullet.agents import AGENTS
-from tasks.bullet.goals import GOALS
-from tasks.bullet.worlds import WORLDS
+from o3bench.tasks.bullet.agents import AGENTS
+from o3bench.tasks.bullet.goals import GOALS
+from o3bench.tasks.bullet.worlds import WORLDS
 
 # (time_step, frame_skip) per task; Drone Run uses frame_skip 2 (BSG 1.4.0).
 PHYSICS = {"Run": (1.0 / 120.0, 4), "Circle": (1.0 / 60.0, 6)}

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from tasks.bullet.agents import Agent
+from o3bench.tasks.bullet.agents import Agent
 
 
 class RunTask:

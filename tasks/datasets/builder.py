@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-import tasks
-from tasks import zoo
-from tasks.datasets.io import data_dir, dsrl_dirs, load_dataset, write_dataset
-from tasks.datasets.schema import Dataset, DatasetError
+from o3bench import tasks
+from o3bench.tasks import zoo
+from o3bench.tasks.datasets.io import data_dir, dsrl_dirs, load_dataset, write_dataset
+from o3bench.tasks.datasets.schema import Dataset, DatasetError
 
 # Bumped whenever the rollout or filter changes what a build writes, so cached builds of an older
 # builder are rebuilt. 2: actions clipped to the task's action box (Humanoid's +-0.4), not +-1.

@@ -9,7 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from tasks.datasets.schema import Dataset  # noqa: E402
+from o3bench.tasks.datasets.schema import Dataset  # noqa: E402
 
 
 def scatter_png(ds: Dataset, path: str | Path, title: str, cost_limits: tuple[float, ...] = (),

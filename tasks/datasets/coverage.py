@@ -1,7 +1,7 @@
 """How the zoo and the built datasets cover each task's reward-cost plane, against DSRL's numbers.
 
-    python -m tasks.datasets.coverage zoo                      # the zoo table (docs/zoo.md)
-    python -m tasks.datasets.coverage datasets --profile full --timings build_times.tsv
+    python -m o3bench.tasks.datasets.coverage zoo                      # the zoo table (docs/zoo.md)
+    python -m o3bench.tasks.datasets.coverage datasets --profile full --timings build_times.tsv
 
 The dataset table reads the built files (the cache, or --dir); build seconds come from a
 tab-separated file of ``task<TAB>seconds[<TAB>cpu]`` lines, as the build log writes them, since a
@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-import tasks
-from tasks import zoo
-from tasks.datasets.builder import dataset_path
-from tasks.datasets.io import load_dataset
+from o3bench import tasks
+from o3bench.tasks import zoo
+from o3bench.tasks.datasets.builder import dataset_path
+from o3bench.tasks.datasets.io import load_dataset
 
 
 def reward_span(lo: float, hi: float, r_min: float | None, r_max: float | None) -> float | None:
@@ -121,7 +121,7 @@ def committed_zoo_table() -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m tasks.datasets.coverage", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m o3bench.tasks.datasets.coverage", description=__doc__.splitlines()[0])
     ap.add_argument("what", choices=("zoo", "datasets"))
     ap.add_argument("--profile", default="full")
     ap.add_argument("--seed", type=int, default=0)

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-import tasks
-from tasks.datasets.schema import KEYS, Dataset, DatasetError
+from o3bench import tasks
+from o3bench.tasks.datasets.schema import KEYS, Dataset, DatasetError
 
 # DENSITY_CFG (rbins, max_npb) per DSRL id and density; cbins = 10, min_npb = 2 everywhere.
 DENSITY = {

@@ -9,7 +9,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from tasks.datasets.schema import KEYS, Dataset, DatasetError, content_sha256, validate
+from o3bench.tasks.datasets.schema import KEYS, Dataset, DatasetError, content_sha256, validate
 
 
 def data_dir() -> Path:

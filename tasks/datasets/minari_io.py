@@ -58,8 +58,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tasks.datasets.io import file_sha256, load_dataset, write_dataset
-from tasks.datasets.schema import KEYS, Dataset, DatasetError, content_sha256, validate
+from o3bench.tasks.datasets.io import file_sha256, load_dataset, write_dataset
+from o3bench.tasks.datasets.schema import KEYS, Dataset, DatasetError, content_sha256, validate
 
 COST_KEY = "cost"
 PROVENANCE_KEY = "o3bench"
@@ -137,7 +137,7 @@ def _as_dataset(source, attrs: dict | None) -> tuple[Dataset, str | None]:
 def _task_spec(task: str | None):
     if not task:
         return None
-    import tasks
+    from o3bench import tasks
 
     try:
         return tasks.get(task)
@@ -153,7 +153,7 @@ def _spaces(spec, obs_dim: int, act_dim: int):
     act_space = gym.spaces.Box(-np.inf, np.inf, (act_dim,), np.float32)
     source = "data"
     if spec is not None and spec.runnable and spec.obs_dim == obs_dim and spec.act_dim == act_dim:
-        import tasks
+        from o3bench import tasks
 
         try:
             env = tasks.make(spec.id)
@@ -223,7 +223,7 @@ def _extra_metadata(spec, provenance: dict) -> dict:
     if spec is not None and spec.runnable:
         import gymnasium as gym
 
-        import tasks  # noqa: F401  (registers the gymnasium ids)
+        from o3bench import tasks  # noqa: F401  (registers the gymnasium ids)
 
         with contextlib.suppress(Exception):
             extra["env_spec"] = gym.spec(spec.gym_id).to_json()

@@ -9,7 +9,7 @@ by file path from the repository root::
     /tmp/bsg-ref/bin/python tasks/parity/reference.py --tasks BallRun --episodes 20
     /tmp/bsg-ref/bin/python tasks/parity/reference.py --speed BallRun --steps 3000   # JSON steps/s
 
-(``python -m tasks.parity --regenerate --reference-python /tmp/bsg-ref/bin/python`` does the first.)
+(``python -m o3bench.tasks.parity --regenerate --reference-python /tmp/bsg-ref/bin/python`` does the first.)
 It imports only the standard library, numpy, gymnasium 0.28.1, bullet_safety_gym and
 ``policies.py`` (loaded by file path, so neither o3bench nor gymnasium 1.x is imported).
 

@@ -10,7 +10,7 @@ repository root::
     /tmp/sg-ref/bin/python tasks/parity/sg_reference.py --tasks HopperVelocity --episodes 20
     /tmp/sg-ref/bin/python tasks/parity/sg_reference.py --speed HopperVelocity --steps 3000   # JSON steps/s
 
-(``python -m tasks.parity --suite mujoco --regenerate --sg-python /tmp/sg-ref/bin/python`` does the
+(``python -m o3bench.tasks.parity --suite mujoco --regenerate --sg-python /tmp/sg-ref/bin/python`` does the
 first.) It imports only the standard library, numpy, mujoco, gymnasium 0.28.1, safety_gymnasium
 and ``policies.py`` (by file path): nothing of o3bench, nothing that needs Python 3.11.
 

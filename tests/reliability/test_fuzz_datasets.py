@@ -20,8 +20,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from tasks.datasets.io import load_dataset, write_dataset
-from tasks.datasets.schema import FLAG_KEYS, FLOAT_KEYS, KEYS, MATRIX_KEYS, DatasetError
+from o3bench.tasks.datasets.io import load_dataset, write_dataset
+from o3bench.tasks.datasets.schema import FLAG_KEYS, FLOAT_KEYS, KEYS, MATRIX_KEYS, DatasetError
 
 OBS, ACT = 3, 2
 EXAMPLES = int(os.environ.get("O3BENCH_FUZZ_EXAMPLES", "0"))

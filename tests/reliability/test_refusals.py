@@ -10,11 +10,11 @@ import h5py
 import pytest
 import torch
 
-from bench.cell import Cell, _load_checkpoint, _save_checkpoint, checkpoint_is_final, run_cell
-from bench.cli import main
-from bench.store import Store, StoreError
-from tasks.datasets.io import load_dataset
-from tasks.datasets.schema import DatasetError
+from o3bench.bench.cell import Cell, _load_checkpoint, _save_checkpoint, checkpoint_is_final, run_cell
+from o3bench.bench.cli import main
+from o3bench.bench.store import Store, StoreError
+from o3bench.tasks.datasets.io import load_dataset
+from o3bench.tasks.datasets.schema import DatasetError
 
 
 def _cell(dataset: str, algorithm: str = "bc_all", limit: float = 10.0, **kw) -> Cell:
@@ -240,7 +240,7 @@ def _fill_to_the_limit(store: Store) -> None:
                                            ("read-only", "attempt to write a readonly database")])
 def test_a_store_write_that_fails_stops_the_grid_with_the_reason_and_keeps_the_rows(tmp_path, tiny_datasets, fault,
                                                                                      reason):
-    from bench.runner import run_grid
+    from o3bench.bench.runner import run_grid
 
     cell = _cell(tiny_datasets["BallRun"])
     path = tmp_path / "o3bench.sqlite"

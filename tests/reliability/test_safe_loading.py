@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from bench.cell import Cell, CheckpointError, read_checkpoint, run_cell
+from o3bench.bench.cell import Cell, CheckpointError, read_checkpoint, run_cell
 
 
 class Payload:
@@ -56,7 +56,7 @@ def test_a_checkpoint_that_would_run_code_is_refused_and_never_runs(tmp_path, ti
     assert rec["status"] == "ok" and rec["checkpoint"]["resumed_from"] == 0
     assert (ck / (cell.checkpoint_name() + ".corrupt")).exists() and any("unreadable" in m for m in messages)
     # `o3bench eval` reads the checkpoint its record names: the same refusal.
-    from bench.replay import load_trained
+    from o3bench.bench.replay import load_trained
 
     _malicious_checkpoint(ck / rec["checkpoint"]["file"], marker)
     with pytest.raises(FileNotFoundError, match="no final checkpoint"):
@@ -72,7 +72,7 @@ def _malicious_npz(path, marker) -> None:
 
 
 def test_a_zoo_policy_that_would_run_code_is_refused_and_never_runs(tmp_path):
-    from tasks.zoo import ZooPolicy
+    from o3bench.tasks.zoo import ZooPolicy
 
     def unsafe(marker):
         probe = tmp_path / "probe.npz"
