@@ -29,6 +29,7 @@ BUILTINS: dict[str, str] = {
     "ccac": "o3bench.algorithms.ccac:CCAC",
     "caps": "o3bench.algorithms.caps:CAPS",
     "caps_sac": "o3bench.algorithms.caps:CAPSSAC",
+    "le2019": "o3bench.algorithms.le2019:Le2019",
 }
 
 

@@ -145,6 +145,9 @@ class Algorithm:
 
     name: ClassVar[str]
     description: ClassVar[str] = ""  # one line for `o3bench algorithms`
+    # Options the contract suite (o3bench.testing) sets on top of its few-steps config, for a method
+    # whose config is invalid that small (le2019 splits its steps over rounds).
+    contract_options: ClassVar[dict] = {}
     Config: ClassVar[type] = BaseConfig
     cost_limit_in_training: ClassVar[bool] = True  # False for methods that train once for all limits
     devices: ClassVar[tuple[str, ...]] = ("cpu",)  # device types the implementation runs on (bench.devices)

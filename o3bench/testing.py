@@ -64,14 +64,15 @@ def synthetic_data(n: int = 1000, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM
 
 def small_config(cls: type[Algorithm], **overrides):
     """The class's config with few steps, small batches and narrow networks (every int option named
-    ``hidden``, ``*_hidden`` or ``*_width``), then ``overrides``."""
+    ``hidden``, ``*_hidden`` or ``*_width``), then the class's own ``contract_options`` (what its
+    config needs to be valid that small), then ``overrides``."""
     small: dict = {"total_steps": UPDATES, "batch_size": BATCH}
     for f in dataclasses.fields(cls.Config):
         if (f.name == "hidden" or f.name.endswith(("_hidden", "_width"))) and isinstance(f.default, int):
             small[f.name] = SMALL_WIDTH
         if f.name == "critic_batch_size" and isinstance(f.default, int):
             small[f.name] = BATCH
-    return make_config(cls.Config, {**small, **overrides})
+    return make_config(cls.Config, {**small, **getattr(cls, "contract_options", {}), **overrides})
 
 
 def _resolve(algorithm: str | type[Algorithm]) -> type[Algorithm]:
