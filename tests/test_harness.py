@@ -275,7 +275,7 @@ def test_listing_commands(capsys):
     assert main(["algorithms", "--json"]) == 0
     algos = {a["name"]: a for a in json.loads(capsys.readouterr().out)}
     assert set(algos) == {"o3srl", "fixed_lambda", "bc_all", "bc_safe", "bcq_lag", "fisor", "ccac", "caps",
-                          "caps_sac"}
+                          "caps_sac", "le2019"}
     options = {o["name"] for o in algos["o3srl"]["options"]}
     assert {"lambda_learner", "arm_feedback", "feedback_normalization", "threshold_mapping", "num_arms",
             "lambda_max", "steps_per_round", "output_policy", "warm_start", "critic_mode"} <= options
