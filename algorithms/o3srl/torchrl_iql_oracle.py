@@ -40,7 +40,7 @@ from torch import nn
 from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp
 from o3bench.algorithms.o3srl.oracles import GaussianActor, IQLOracle, Oracle, independent_normal
 from o3bench.algorithms.core.sampling import Batch
-from o3bench.algorithms.o3srl.torchrl_oracle import REWARD_KEY, QHead
+from o3bench.algorithms.o3srl.torchrl_oracle import REWARD_KEY, QHead, torchrl_batch
 
 
 def import_torchrl(oracle: str):
@@ -119,20 +119,7 @@ class TorchRLIQLOracle(Oracle):
         self.critic_opt = torch.optim.Adam(list(self.loss.qvalue_network_params.values(True, True)), lr=self.lr)
         self.value_opt = torch.optim.Adam(list(self.loss.value_network_params.values(True, True)), lr=self.lr)
 
-    def tensordict(self, batch: Batch, reward: torch.Tensor):
-        """The batch as TorchRL reads it: normalised observations, the shaped reward under ``next``."""
-        terminated = (batch.not_done(self.time_limits) == 0).unsqueeze(-1)
-        n = len(batch.actions)
-        return self._TensorDict({
-            "observation": self.normalise(batch.obs),
-            "action": batch.actions,
-            "next": self._TensorDict({
-                "observation": self.normalise(batch.next_obs),
-                REWARD_KEY: reward.unsqueeze(-1),
-                "terminated": terminated,
-                "done": terminated,
-            }, batch_size=[n]),
-        }, batch_size=[n])
+    tensordict = torchrl_batch
 
     def update(self, batch: Batch, signals: dict[str, torch.Tensor], actor_weights: dict[str, float]) -> dict[str, torch.Tensor]:
         """One gradient step of V, Q and the actor, then the target Q update. ``actor_weights`` must be

@@ -54,6 +54,23 @@ def import_torchrl(oracle: str):
     return TensorDict, TensorDictModule, TD3BCLoss, SoftUpdate, ValueEstimators
 
 
+def torchrl_batch(oracle, batch: Batch, reward: torch.Tensor):
+    """The batch as TorchRL reads it: normalised observations, the shaped reward under ``next``
+    (the ``tensordict`` method of both TorchRL-backed oracles)."""
+    terminated = (batch.not_done(oracle.time_limits) == 0).unsqueeze(-1)
+    n = len(batch.actions)
+    return oracle._TensorDict({
+        "observation": oracle.normalise(batch.obs),
+        "action": batch.actions,
+        "next": oracle._TensorDict({
+            "observation": oracle.normalise(batch.next_obs),
+            REWARD_KEY: reward.unsqueeze(-1),
+            "terminated": terminated,
+            "done": terminated,
+        }, batch_size=[n]),
+    }, batch_size=[n])
+
+
 class QHead(nn.Module):
     """Q(s, a) = mlp(cat(s, a)): one head of ``TwinQ`` with the two inputs TorchRL passes."""
 
@@ -106,20 +123,7 @@ class TorchRLTD3BCOracle(Oracle):
         self.actor_opt = torch.optim.Adam(list(self.loss.actor_network_params.values(True, True)), lr=self.lr)
         self.critic_opt = torch.optim.Adam(list(self.loss.qvalue_network_params.values(True, True)), lr=self.lr)
 
-    def tensordict(self, batch: Batch, reward: torch.Tensor):
-        """The batch as TorchRL reads it: normalised observations, the shaped reward under ``next``."""
-        terminated = (batch.not_done(self.time_limits) == 0).unsqueeze(-1)
-        n = len(batch.actions)
-        return self._TensorDict({
-            "observation": self.normalise(batch.obs),
-            "action": batch.actions,
-            "next": self._TensorDict({
-                "observation": self.normalise(batch.next_obs),
-                REWARD_KEY: reward.unsqueeze(-1),
-                "terminated": terminated,
-                "done": terminated,
-            }, batch_size=[n]),
-        }, batch_size=[n])
+    tensordict = torchrl_batch
 
     def critic_loss(self, td) -> torch.Tensor:
         """TorchRL's qvalue_loss, its target noise drawn from a global RNG seeded by the oracle's generator."""
