@@ -182,12 +182,15 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
                              f"trained checkpoints kept, so a rerun once the store is writable only evaluates "
                              f"it again") from e
         bar.update(1)
+        trained = bool((record.get("training") or {}).get("trained"))
         if not stored:  # another run on this store finished the cell first; its row stands
             summary["skipped"] += 1
-            log(f"skip   {name}: stored meanwhile by another run")
+            # Said, because it is the one sign of a model trained twice (the training locks prevent it).
+            also = f" (this run trained its model too: {record['run']['steps_this_run']} steps)" if trained else ""
+            log(f"skip   {name}: stored meanwhile by another run{also}")
             return
         summary[record["status"]] += 1
-        summary["trainings"] += bool((record.get("training") or {}).get("trained"))
+        summary["trainings"] += trained
         if record["status"] == "ok":
             reward = record["normalized_reward"]  # None where the task has no reference returns (HumanoidVelocity)
             how = "" if record["training"]["trained"] else ", evaluated a trained model"

@@ -72,17 +72,21 @@ def workers_of(pid: int) -> list[int]:
 
 
 def store_cells(store: Path) -> dict:
-    """key -> what must equal the reference; plus the row count and how many rows are not ok."""
+    """key -> what must equal the reference; plus the row count and how many cells resumed a training
+    from one of its checkpoints (the faults hit a training mid-way, not only a start or an evaluation)."""
     with sqlite3.connect(store) as db:
         rows = db.execute("SELECT algorithm, task, cost_limit, seed, config_hash, status, record FROM results").fetchall()
     cells = {}
+    resumed = 0
     for *key, status, text in rows:
         r = json.loads(text)
         ev = r.get("evaluation") or {}
+        ck = r.get("checkpoint") or {}
+        resumed += 0 < ck.get("resumed_from", 0) < ck.get("step", 0)
         cells[tuple(key)] = {"status": status, "returns": ev.get("returns"), "costs": ev.get("costs"),
                              "normalized_reward": r.get("normalized_reward"),
                              "normalized_cost": r.get("normalized_cost")}
-    return {"cells": cells, "rows": len(rows)}
+    return {"cells": cells, "rows": len(rows), "resumed": resumed}
 
 
 def compare(reference: dict, store: Path) -> dict:
@@ -95,7 +99,7 @@ def compare(reference: dict, store: Path) -> dict:
     # checkpoints are not.
     leftovers = sorted(p.name for p in (store.parent / "checkpoints").iterdir() if p.suffix in (".partial", ".corrupt"))
     return {"cells_checked": len(ref), "lost": len(lost), "duplicated": got["rows"] - len(got["cells"]) + len(extra),
-            "different": len(different), "leftover_files": leftovers}
+            "different": len(different), "resumed_mid_training": got["resumed"], "leftover_files": leftovers}
 
 
 def soak_round(suite: Path, store: Path, workers: int, kills: int, rng: random.Random, window: float, log,
@@ -111,6 +115,10 @@ def soak_round(suite: Path, store: Path, workers: int, kills: int, rng: random.R
                 raise TimeoutError(f"the grid in {store} did not finish in {timeout:.0f}s")
             left = kills - injected["worker"] - injected["driver"]
             if left > 0:
+                # A kill lands while cells are in flight: after the driver has started its pool (a kill
+                # while it still imports would test nothing), at a random moment from then on.
+                while proc.poll() is None and not workers_of(proc.pid) and time.time() < deadline:
+                    time.sleep(0.1)
                 time.sleep(rng.uniform(0.2, window))
             else:
                 proc.wait(max(1.0, deadline - time.time()))
@@ -124,7 +132,9 @@ def soak_round(suite: Path, store: Path, workers: int, kills: int, rng: random.R
             if left <= 0:
                 continue
             pool = workers_of(proc.pid)
-            if pool and rng.random() < 0.6:
+            if not pool:  # between its pool's workers (one died and is being replaced): wait for them
+                continue
+            if rng.random() < 0.6:
                 os.kill(rng.choice(pool), signal.SIGKILL)
                 injected["worker"] += 1
             else:
@@ -178,11 +188,12 @@ def main(argv: list[str] | None = None) -> int:
             rounds.append(result)
             print(json.dumps(result), file=sys.stderr, flush=True)
     total = {k: sum(r[k] for r in rounds) for k in ("worker", "driver", "restarts", "cells_checked", "lost",
-                                                     "duplicated", "different")}
+                                                     "duplicated", "different", "resumed_mid_training")}
     summary = {"rounds": len(rounds), "faults_injected": total["worker"] + total["driver"],
                "worker_kills": total["worker"], "driver_kills": total["driver"], "restarts": total["restarts"],
                "cells_checked": total["cells_checked"], "lost": total["lost"], "duplicated": total["duplicated"],
-               "different": total["different"], "leftover_files": sum(len(r["leftover_files"]) for r in rounds),
+               "different": total["different"], "resumed_mid_training": total["resumed_mid_training"],
+               "leftover_files": sum(len(r["leftover_files"]) for r in rounds),
                "seconds": round(time.time() - t0, 1), "reference_seconds": round(ref_seconds, 1)}
     print(json.dumps(summary, indent=1))
     failed = summary["lost"] or summary["duplicated"] or summary["different"] or summary["leftover_files"]
