@@ -3,6 +3,9 @@ driver, restart it until it finishes, and check each store against an uninterrup
 
     python -m bench.soak --rounds 10 --kills 6          # the figures in docs/reliability.md
 
+Each kill lands while a run's pool is up (a kill while the driver still imports would test
+nothing), at a random moment from then on.
+
 A round passes when its store holds every cell of the reference exactly once, each ok and with the
 reference's numbers (episode returns and costs, normalized reward and cost), and no partial or
 set-aside checkpoint file is left. Prints one JSON summary; exit status 1 if any round failed.
@@ -183,7 +186,10 @@ def main(argv: list[str] | None = None) -> int:
 
                 shutil.rmtree(store.parent)
             t_round = time.time()
-            injected = soak_round(suite, store, args.workers, args.kills, rng, max(1.0, ref_seconds * 0.6), log)
+            # Gaps of ref/K on average: the K kills fall within about one uninterrupted run's time, so a
+            # round makes them all rather than finishing first.
+            window = max(1.0, 2 * ref_seconds / max(1, args.kills))
+            injected = soak_round(suite, store, args.workers, args.kills, rng, window, log)
             result = {"round": i, **injected, **compare(reference, store), "seconds": round(time.time() - t_round, 1)}
             rounds.append(result)
             print(json.dumps(result), file=sys.stderr, flush=True)
