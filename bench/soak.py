@@ -1,7 +1,7 @@
 """The soak: run a small grid again and again under random SIGKILLs of its workers and of its
 driver, restart it until it finishes, and check each store against an uninterrupted reference run.
 
-    python -m bench.soak --rounds 10 --kills 6          # the figures in docs/reliability.md
+    python -m o3bench.bench.soak --rounds 10 --kills 6          # the figures in docs/reliability.md
 
 Each kill lands while a run's pool is up (a kill while the driver still imports would test
 nothing), at a random moment from then on.
@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 def write_grid(work: Path, steps: int) -> Path:
     """A tiny dataset and a suite of 12 cells: three methods (BC-All trains once for both limits), two
     limits, two seeds. Returns the suite file."""
-    from tasks.datasets import builder
+    from o3bench.tasks.datasets import builder
 
     data = work / "BallRun-soak.hdf5"
     if not data.exists():
@@ -51,7 +51,7 @@ def write_grid(work: Path, steps: int) -> Path:
 
 
 def _command(suite: Path, store: Path, workers: int) -> list[str]:
-    return [sys.executable, "-m", "bench.cli", "run", "--suite", str(suite), "--store", str(store),
+    return [sys.executable, "-m", "o3bench.bench.cli", "run", "--suite", str(suite), "--store", str(store),
             "--workers", str(workers)]
 
 
@@ -153,7 +153,7 @@ def soak_round(suite: Path, store: Path, workers: int, kills: int, rng: random.R
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.soak", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m o3bench.bench.soak", description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--kills", type=int, default=5, help="SIGKILLs injected per round")
     ap.add_argument("--workers", type=int, default=2)

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import soak
-from bench.cell import Cell, read_checkpoint
-from bench.runner import WORKER_DEATHS_ALLOWED, run_grid
-from bench.store import Store
+from o3bench.bench import soak
+from o3bench.bench.cell import Cell, read_checkpoint
+from o3bench.bench.runner import WORKER_DEATHS_ALLOWED, run_grid
+from o3bench.bench.store import Store
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.skipif(not Path("/proc/self/fd").exists(), reason="finds workers and their locks in /proc")
@@ -124,7 +124,7 @@ def _suite(tmp_path, datasets, steps: int) -> Path:
 
 
 def _cli(*args) -> list[str]:
-    return [sys.executable, "-m", "bench.cli", "run", *args]
+    return [sys.executable, "-m", "o3bench.bench.cli", "run", *args]
 
 
 def _env() -> dict:
@@ -242,7 +242,7 @@ def test_the_driver_killed_mid_training_loses_only_the_work_since_its_checkpoint
 def test_the_driver_killed_mid_grid_then_resumed_stores_every_cell_once_with_the_same_numbers(tmp_path):
     """One round of the soak (bench/soak.py): random SIGKILLs of the driver and its workers, restarts
     until the grid finishes, the store checked against an uninterrupted reference run."""
-    out = subprocess.run([sys.executable, "-m", "bench.soak", "--rounds", "1", "--kills", "2", "--steps", "200",
+    out = subprocess.run([sys.executable, "-m", "o3bench.bench.soak", "--rounds", "1", "--kills", "2", "--steps", "200",
                           "--seed", "3", "--work", str(tmp_path / "soak")], cwd=REPO, env=_env(), capture_output=True,
                          text=True, timeout=TEST_SECONDS - 30)
     assert out.returncode == 0, out.stderr[-2000:] + out.stdout[-2000:]
@@ -256,7 +256,7 @@ def test_the_driver_killed_mid_grid_then_resumed_stores_every_cell_once_with_the
 def test_a_dataset_write_that_runs_out_of_disk_leaves_no_file(tmp_path, monkeypatch):
     import h5py
 
-    from tasks.datasets.io import write_dataset
+    from o3bench.tasks.datasets.io import write_dataset
 
     n = 8
     arrays = {"observations": np.zeros((n, 3), np.float32), "next_observations": np.zeros((n, 3), np.float32),
