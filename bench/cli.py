@@ -9,6 +9,7 @@ import os
 import sys
 import time
 import tomllib
+from contextlib import contextmanager
 from pathlib import Path
 
 DEFAULT_STORE = Path("runs") / "o3bench.sqlite"
@@ -174,6 +175,47 @@ def prepare_datasets(cells: list) -> None:
             filters.apply(ds, task, json.loads(options), limit)
 
 
+RAY_ONLY_OPTIONS = ("address", "ray_cpus", "ray_gpus", "ray_max_retries")
+
+
+def _ray_options(args, workers: int):
+    """--backend ray's options (None for the local pool), refused before anything runs: Ray missing
+    (with the install hint), a Ray option without --backend ray, a resource out of range."""
+    given = [f"--{o.replace('_', '-')}" for o in RAY_ONLY_OPTIONS if getattr(args, o) is not None]
+    if args.backend == "local":
+        if given:
+            raise UsageError(f"{given[0]} is an option of the Ray backend: add --backend ray, or leave it out")
+        return None
+    from bench.ray_backend import RayBackendError, RayOptions, import_ray
+
+    try:
+        import_ray()
+    except RayBackendError as e:
+        raise UsageError(str(e)) from None
+    options = RayOptions(address=args.address, cpus=1.0 if args.ray_cpus is None else args.ray_cpus,
+                         gpus=0.0 if args.ray_gpus is None else args.ray_gpus,
+                         max_retries=2 if args.ray_max_retries is None else args.ray_max_retries, local_cpus=workers)
+    if problem := options.problem():
+        raise UsageError(problem)
+    return options
+
+
+@contextmanager
+def _ray_session(options, checkpoint_dir: Path):
+    """Ray joined (or a local instance started), its resources and the shared checkpoint directory
+    checked; the instance this run started is shut down after it."""
+    from bench import ray_backend
+
+    ray, started = ray_backend.connect(options)
+    try:
+        ray_backend.check_resources(ray, options)
+        ray_backend.check_shared_checkpoint_dir(ray, checkpoint_dir)
+        yield ray
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def cmd_run(args) -> int:
     from bench.devices import DeviceUnavailable, resolve_device
     from bench.runner import pending, run_grid
@@ -182,24 +224,35 @@ def cmd_run(args) -> int:
 
     if args.eval_batch < 1:
         raise UsageError(f"--eval-batch must be >= 1, got {args.eval_batch}")
+    workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
+    if workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {workers}")
+    ray_options = _ray_options(args, workers)
     cells = build_cells(args)
     try:
         device = resolve_device(args.device, {c.algorithm for c in cells})  # refused before anything runs
     except DeviceUnavailable as e:
         raise UsageError(str(e)) from None
     store_path = _output_path("--store", args.store)
-    workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
-    if workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {workers}")
+    ckpt_dir = _checkpoint_dir(args, store_path)
     if args.dry_run:
-        return _dry_run(cells, store_path, workers, probe=not args.no_probe)
+        return _dry_run(cells, store_path, workers, probe=not args.no_probe, checkpoint_dir=ckpt_dir)
     t0 = time.time()
-    with Store(store_path) as store:
+    with (_ray_session(ray_options, ckpt_dir) if ray_options else _no_session()) as ray, Store(store_path) as store:
         store.records(status=None)  # a damaged row is refused now, not after the grid
-        prepare_datasets(pending(cells, store))
-        print(f"o3bench run: {len(cells)} cells, store {store_path}, {workers} worker(s)", file=sys.stderr)
-        summary = run_grid(cells, store, store_path.parent / "checkpoints", workers=workers,
-                           eval_batch=args.eval_batch, device=device)
+        todo = pending(cells, store)
+        prepare_datasets(todo)
+        make_pool = None
+        if ray_options:
+            from bench.ray_backend import RayPool, put_datasets
+
+            make_pool = lambda: RayPool(ray, ray_options, ckpt_dir, put_datasets(ray, todo),  # noqa: E731
+                                        args.eval_batch, device)
+        where = (f"Ray ({ray_options.cpus:g} CPU, {ray_options.gpus:g} GPU per task)" if ray_options
+                 else f"{workers} worker(s)")
+        print(f"o3bench run: {len(cells)} cells, store {store_path}, {where}", file=sys.stderr)
+        summary = run_grid(cells, store, ckpt_dir, workers=workers, eval_batch=args.eval_batch, device=device,
+                           make_pool=make_pool)
         # A cell trained earlier under another name (same algorithm and options) is shown under this
         # suite's name for it: the table names what the suite asked for.
         names = {c.key: c.name for c in cells}
@@ -216,7 +269,19 @@ def cmd_run(args) -> int:
     return 1 if summary["failed"] else 0
 
 
-def _dry_run(cells: list, store_path: Path, workers: int, probe: bool) -> int:
+@contextmanager
+def _no_session():
+    yield None
+
+
+def _checkpoint_dir(args, store_path: Path) -> Path:
+    """--checkpoint-dir, absolute (Ray tasks run elsewhere), or the store's folder's checkpoints/."""
+    if args.checkpoint_dir:
+        return _output_path("--checkpoint-dir", args.checkpoint_dir, is_dir=True).resolve()
+    return (store_path.parent / "checkpoints").resolve()
+
+
+def _dry_run(cells: list, store_path: Path, workers: int, probe: bool, checkpoint_dir: Path) -> int:
     """List what a run would still do and its estimated CPU time; creates, builds and stores nothing."""
     import tempfile
 
@@ -225,12 +290,10 @@ def _dry_run(cells: list, store_path: Path, workers: int, probe: bool) -> int:
 
     if store_path.exists():
         with Store(store_path, readonly=True) as store:
-            estimates = estimate.estimate(cells, store, store_path.parent / "checkpoints", probe,
-                                          log=lambda m: print(m, file=sys.stderr))
+            estimates = estimate.estimate(cells, store, checkpoint_dir, probe, log=lambda m: print(m, file=sys.stderr))
     else:  # nothing stored yet: every cell is to run (an empty store in a scratch folder, not at --store)
         with tempfile.TemporaryDirectory() as tmp, Store(Path(tmp) / "empty.sqlite") as store:
-            estimates = estimate.estimate(cells, store, store_path.parent / "checkpoints", probe,
-                                          log=lambda m: print(m, file=sys.stderr))
+            estimates = estimate.estimate(cells, store, checkpoint_dir, probe, log=lambda m: print(m, file=sys.stderr))
     print(f"o3bench run --dry-run: {len(cells)} cells, {len(cells) - len(estimates)} already in {store_path}")
     print(estimate.render(estimates, workers), end="")
     return 0
@@ -452,7 +515,7 @@ def cmd_eval(args) -> int:
         options = ", ".join(sorted({f"k={r['cost_limit']:g} seed={r['seed']}" for r in chosen}))
         raise UsageError(f"{len(chosen)} cells match; pick one with --cost-limit and --seed ({options})")
     record = chosen[0]
-    algo, cell = load_trained(record, Path(args.store).parent / "checkpoints")
+    algo, cell = load_trained(record, _checkpoint_dir(args, Path(args.store)))
     if args.video:
         out = record_video(algo, cell, args.video, episodes=args.episodes)
         print(f"wrote {out['path']} ({out['frames']} frames); returns {out['returns']}, costs {out['costs']}")
@@ -548,7 +611,22 @@ def _add_run_parser(sub) -> None:
     r.add_argument("--set", action="append", metavar="ALGO.OPTION=VALUE",
                    help="override an algorithm option, e.g. --set o3srl.num_arms=10 (repeatable)")
     r.add_argument("--store", default=str(DEFAULT_STORE), help="SQLite results store (default runs/o3bench.sqlite)")
-    r.add_argument("--workers", type=int, help="parallel cells (default: min(2, CPUs))")
+    r.add_argument("--workers", type=int, help="parallel cells (default: min(2, CPUs)); with --backend ray and no "
+                   "--address, the CPUs of the local Ray instance")
+    r.add_argument("--checkpoint-dir", metavar="DIR", help="checkpoints (resume, final policies; default: checkpoints/ "
+                   "beside the store); with --backend ray a directory every node mounts at the same path")
+    r.add_argument("--backend", default="local", choices=["local", "ray"],
+                   help="local: a process pool on this machine (default); ray: one Ray task per cell, on a local Ray "
+                   "instance or the cluster at --address (needs the ray extra: pip install 'o3bench[ray]')")
+    r.add_argument("--address", help="with --backend ray: the Ray cluster to join, e.g. auto or ray://HEAD:10001 "
+                   "(default: $RAY_ADDRESS, else a local instance started for this run)")
+    r.add_argument("--ray-cpus", type=float, metavar="N", help="with --backend ray: CPUs each cell's task holds "
+                   "(default 1)")
+    r.add_argument("--ray-gpus", type=float, metavar="F", help="with --backend ray: GPUs each cell's task holds, "
+                   "fractional allowed, e.g. 0.25 (default 0; pair it with --device cuda)")
+    r.add_argument("--ray-max-retries", type=int, metavar="N", help="with --backend ray: times Ray reruns a task whose "
+                   "worker or node died, each resuming from the cell's last checkpoint; then the cell is stored as "
+                   "failed (default 2, as the local pool)")
     r.add_argument("--dry-run", action="store_true",
                    help="list the cells still to run and their estimated CPU time (rates from the store's records, "
                    "else a short probe); nothing is built, trained or stored")
@@ -667,6 +745,8 @@ def _add_eval_parser(sub) -> None:
     ev.add_argument("--seed", type=int)
     ev.add_argument("--episodes", type=int, default=1)
     ev.add_argument("--video", help="write the episodes as an animated GIF to this path")
+    ev.add_argument("--checkpoint-dir", metavar="DIR", help="where the run kept its checkpoints (default: checkpoints/ "
+                    "beside the store)")
     ev.add_argument("--eval-batch", type=int, default=EVAL_BATCH, metavar="N",
                     help=f"episodes stepped together (default {EVAL_BATCH}; 1: one at a time)")
     ev.set_defaults(func=cmd_eval)

@@ -159,11 +159,13 @@ class WorkerPool:
 
 
 def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, workers: int = 1, log=None,
-             eval_batch: int = EVAL_BATCH, device: str = "cpu") -> dict:
+             eval_batch: int = EVAL_BATCH, device: str = "cpu", make_pool=None) -> dict:
     """Run every unfinished cell, training each shared model once; returns counts. Failed cells are
     stored with their reason. ``trainings``: records whose run took gradient steps. ``eval_batch``:
     episodes each cell evaluates together (``bench.evaluate``); ``device``: where every cell's networks
-    live (``bench.devices.resolve_device`` chose it)."""
+    live (``bench.devices.resolve_device`` chose it). ``make_pool``: builds the pool the cells run on
+    instead of the local ``WorkerPool`` (``bench.ray_backend.RayPool``: same interface), whatever
+    ``workers`` says; grouping, skipping and storing stay here, in the driver."""
     log = log or (lambda msg: tqdm.write(msg, file=sys.stderr))
     todo = pending(cells, store)
     summary = {"cells": len(cells), "skipped": len(cells) - len(todo), "ok": 0, "failed": 0, "trainings": 0}
@@ -219,7 +221,7 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
         return []
 
     try:
-        if workers <= 1:
+        if workers <= 1 and make_pool is None:
             for group in groups:
                 if stored_meanwhile(group[0]):
                     rest = [c for c in group[1:] if not stored_meanwhile(c)]
@@ -234,7 +236,7 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
                         finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=evaluate_only, eval_batch=eval_batch,
                                         device=device))
         else:
-            pool = WorkerPool(workers, str(checkpoint_dir), eval_batch, device)
+            pool = make_pool() if make_pool else WorkerPool(workers, str(checkpoint_dir), eval_batch, device)
             try:
                 queue: deque = deque()
                 followers: dict[tuple, list[Cell]] = {}  # a leader's key -> the cells waiting on its training
