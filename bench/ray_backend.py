@@ -111,16 +111,21 @@ def _read_marker(path: str) -> tuple[str, str | None]:
         return socket.gethostname(), None
 
 
+def _write_marker(checkpoint_dir: Path, token: str) -> Path:
+    checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    marker = checkpoint_dir / f"{MARKER_PREFIX}{token}"  # a name of its own: two runs never share one
+    marker.write_text(token)
+    return marker
+
+
 def check_shared_checkpoint_dir(ray, checkpoint_dir: Path, timeout_s: float = 120.0) -> None:
     """Write a marker with a fresh token into ``checkpoint_dir`` and have one task on every live
     node read it back: a directory some node does not see (a local disk, not a shared mount) is
     refused, since a retried cell must find the checkpoint its killed attempt wrote."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-    checkpoint_dir.mkdir(parents=True, exist_ok=True)
     token = secrets.token_hex(16)
-    marker = checkpoint_dir / f"{MARKER_PREFIX}{token}"  # a name of its own: two runs never share one
-    marker.write_text(token)
+    marker = _write_marker(checkpoint_dir, token)
     try:
         read = ray.remote(_read_marker)
         nodes = [n["NodeID"] for n in ray.nodes() if n.get("Alive")]
