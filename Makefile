@@ -9,7 +9,7 @@ TORCH ?= torch==2.13.0
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q "$(TORCH)"
-	$(VENV)/bin/pip install -q -e ".[dev,torchrl,minari]"
+	$(VENV)/bin/pip install -q -e ".[dev,torchrl,minari,ray]"
 	touch $@
 
 .PHONY: install run test

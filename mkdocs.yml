@@ -41,6 +41,7 @@ nav:
   - Suites and the grid: suites.md
   - Train once, evaluate at every limit: grid.md
   - Command line: cli.md
+  - Running on a Ray cluster: cluster.md
   - Results and tables: leaderboard.md
   - Adding an algorithm: adding-an-algorithm.md
   - Testing: testing.md
