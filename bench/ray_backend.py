@@ -254,6 +254,9 @@ class RayPool:
             job = self.busy.pop(ref)
             try:
                 record = self.ray.get(ref)
+            except self.ray.exceptions.RayTaskError as e:  # the task raised (run_cell never does): not retried
+                record = failed_record(job[0], f"its Ray task raised {str(e.cause or e).strip()[:300]!r} (is o3bench "
+                                               f"installed on every node, from the driver's revision?)")
             except self.ray.exceptions.RayError as e:  # its worker or node died on every try
                 reason = str(e).strip().splitlines()[0][:300] if str(e).strip() else type(e).__name__
                 record = failed_record(job[0], f"its Ray task failed {self.options.max_retries + 1} times "
