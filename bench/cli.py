@@ -65,7 +65,7 @@ def _parse_value(text: str):
 
 def _dataset_sources(text: str) -> str | dict[str, str]:
     """'quick' | 'dsrl' | PATH for every task, or TASK=SOURCE,TASK=SOURCE per task."""
-    import tasks
+    from o3bench import tasks
 
     if "=" not in text:
         return text
@@ -91,10 +91,10 @@ def _overrides(pairs: list[str]) -> dict[str, dict]:
 
 
 def build_cells(args) -> list:
-    import algorithms
-    import tasks
-    from bench import suites
-    from bench.cell import Cell
+    from o3bench import algorithms
+    from o3bench import tasks
+    from o3bench.bench import suites
+    from o3bench.bench.cell import Cell
 
     suite = suites.load(args.suite)
     task_ids = _split(args.tasks) or suite.tasks
@@ -156,10 +156,10 @@ def prepare_datasets(cells: list) -> None:
     """Build missing datasets once, in the driver, before any worker needs them, and refuse what no
     cell could train on (a malformed file, a file of another task, filters that fit no data) now,
     instead of storing a failed row per cell."""
-    import tasks
-    from tasks.datasets import filters
-    from tasks.datasets.builder import resolve
-    from tasks.datasets.io import load_dataset
+    from o3bench import tasks
+    from o3bench.tasks.datasets import filters
+    from o3bench.tasks.datasets.builder import resolve
+    from o3bench.tasks.datasets.io import load_dataset
 
     for task, source, seed in sorted({(c.task, c.dataset, c.dataset_seed) for c in cells}):
         t0 = time.time()
@@ -186,7 +186,7 @@ def _ray_options(args, workers: int):
         if given:
             raise UsageError(f"{given[0]} is an option of the Ray backend: add --backend ray, or leave it out")
         return None
-    from bench.ray_backend import RayBackendError, RayOptions, import_ray
+    from o3bench.bench.ray_backend import RayBackendError, RayOptions, import_ray
 
     try:
         import_ray()
@@ -204,7 +204,7 @@ def _ray_options(args, workers: int):
 def _ray_session(options, checkpoint_dir: Path):
     """Ray joined (or a local instance started), its resources and the shared checkpoint directory
     checked; the instance this run started is shut down after it."""
-    from bench import ray_backend
+    from o3bench.bench import ray_backend
 
     ray, started = ray_backend.connect(options)
     try:
@@ -217,10 +217,10 @@ def _ray_session(options, checkpoint_dir: Path):
 
 
 def cmd_run(args) -> int:
-    from bench.devices import DeviceUnavailable, resolve_device
-    from bench.runner import pending, run_grid
-    from bench.store import Store, record_key
-    from leaderboard.table import render_markdown
+    from o3bench.bench.devices import DeviceUnavailable, resolve_device
+    from o3bench.bench.runner import pending, run_grid
+    from o3bench.bench.store import Store, record_key
+    from o3bench.leaderboard.table import render_markdown
 
     if args.eval_batch < 1:
         raise UsageError(f"--eval-batch must be >= 1, got {args.eval_batch}")
@@ -244,7 +244,7 @@ def cmd_run(args) -> int:
         prepare_datasets(todo)
         make_pool = None
         if ray_options:
-            from bench.ray_backend import RayPool, put_datasets
+            from o3bench.bench.ray_backend import RayPool, put_datasets
 
             make_pool = lambda: RayPool(ray, ray_options, ckpt_dir, put_datasets(ray, todo),  # noqa: E731
                                         args.eval_batch, device)
@@ -285,8 +285,8 @@ def _dry_run(cells: list, store_path: Path, workers: int, probe: bool, checkpoin
     """List what a run would still do and its estimated CPU time; creates, builds and stores nothing."""
     import tempfile
 
-    from bench import estimate
-    from bench.store import Store
+    from o3bench.bench import estimate
+    from o3bench.bench.store import Store
 
     if store_path.exists():
         with Store(store_path, readonly=True) as store:
@@ -300,7 +300,7 @@ def _dry_run(cells: list, store_path: Path, workers: int, probe: bool, checkpoin
 
 
 def cmd_tasks(args) -> int:
-    import tasks
+    from o3bench import tasks
 
     specs = tasks.all_specs()
     if args.json:
@@ -317,8 +317,8 @@ def cmd_tasks(args) -> int:
 
 
 def cmd_algorithms(args) -> int:
-    import algorithms
-    from algorithms import DESCRIPTIONS
+    from o3bench import algorithms
+    from o3bench.algorithms import DESCRIPTIONS
 
     if args.json:
         print(json.dumps([{"name": n, "description": DESCRIPTIONS.get(n, ""),
@@ -331,9 +331,9 @@ def cmd_algorithms(args) -> int:
 
 
 def cmd_data(args) -> int:
-    import tasks
-    from tasks.datasets import builder
-    from tasks.datasets.io import load_dataset
+    from o3bench import tasks
+    from o3bench.tasks.datasets import builder
+    from o3bench.tasks.datasets.io import load_dataset
 
     if args.data_cmd == "build":
         spec = tasks.get(args.task)
@@ -359,7 +359,7 @@ def cmd_data(args) -> int:
     info = builder.summary(ds, spec.cost_limits if spec else ())
     info["path"] = str(target)
     if not args.no_plot:
-        from tasks.datasets.card import scatter_png
+        from o3bench.tasks.datasets.card import scatter_png
 
         png = _output_path("--plot", args.plot) if args.plot else target.with_name(target.stem + "-card.png")
         scatter_png(ds, png, spec.id if spec else target.name, spec.cost_limits if spec else (),
@@ -385,11 +385,11 @@ def cmd_data(args) -> int:
 
 def cmd_data_minari(args) -> int:
     """`o3bench data export-minari` and `import-minari` (needs the `minari` extra)."""
-    import tasks
-    from tasks.datasets import builder
+    from o3bench import tasks
+    from o3bench.tasks.datasets import builder
 
     try:
-        from tasks.datasets.minari_io import _minari, export_minari, import_minari
+        from o3bench.tasks.datasets.minari_io import _minari, export_minari, import_minari
 
         _minari()
     except ImportError as e:
@@ -415,17 +415,17 @@ def cmd_data_minari(args) -> int:
 
 
 def cmd_leaderboard(args) -> int:
-    from bench.store import Store
-    from leaderboard.render import EXTENSIONS, FORMATS, render
+    from o3bench.bench.store import Store
+    from o3bench.leaderboard.render import EXTENSIONS, FORMATS, render
 
     if not Path(args.store).exists():
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
     with Store(args.store) as store:
         records = store.records(status=None)
-        from leaderboard import external
+        from o3bench.leaderboard import external
 
         if args.add:
-            from tasks.spec import SPECS
+            from o3bench.tasks.spec import SPECS
 
             try:
                 with open(args.add, "rb") as f:
@@ -450,7 +450,7 @@ def cmd_leaderboard(args) -> int:
             raise UsageError("--format all writes one file per format and layout: pass --out DIR")
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        from leaderboard.layouts import LAYOUTS
+        from o3bench.leaderboard.layouts import LAYOUTS
 
         written = []
         for fmt in FORMATS:
@@ -471,13 +471,13 @@ def cmd_leaderboard(args) -> int:
             out.mkdir(parents=True, exist_ok=True)
             (out / f"leaderboard.{EXTENSIONS[args.format]}").write_text(text)
     if args.plots:
-        from leaderboard.plots import all_plots
+        from o3bench.leaderboard.plots import all_plots
 
         plot_dir = Path(args.out or Path(args.store).parent) / "plots"
         written = all_plots(records, plot_dir)
         print(f"o3bench leaderboard: {len(written)} plot(s) in {plot_dir}", file=sys.stderr)
     if args.sweep_plot:
-        from leaderboard.plots import budget_sweep
+        from o3bench.leaderboard.plots import budget_sweep
 
         try:
             png = budget_sweep(records, args.sweep_plot, tasks=_split(args.sweep_tasks),
@@ -491,8 +491,8 @@ def cmd_leaderboard(args) -> int:
 
 
 def cmd_eval(args) -> int:
-    from bench.replay import load_trained, record_video
-    from bench.store import Store
+    from o3bench.bench.replay import load_trained, record_video
+    from o3bench.bench.store import Store
 
     if not Path(args.store).exists():
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
@@ -520,7 +520,7 @@ def cmd_eval(args) -> int:
         out = record_video(algo, cell, args.video, episodes=args.episodes)
         print(f"wrote {out['path']} ({out['frames']} frames); returns {out['returns']}, costs {out['costs']}")
         return 0
-    from bench.evaluate import evaluate
+    from o3bench.bench.evaluate import evaluate
 
     ev = evaluate(algo, cell.task, float(cell.cost_limit), args.episodes, cell.seed, args.eval_batch)
     print(json.dumps({k: ev[k] for k in ("mean_return", "mean_cost", "normalized_reward", "normalized_cost",
@@ -529,8 +529,8 @@ def cmd_eval(args) -> int:
 
 
 def cmd_zoo(args) -> int:
-    import tasks
-    from tasks import zoo
+    from o3bench import tasks
+    from o3bench.tasks import zoo
 
     spec = tasks.get(args.task)
     out = _output_path("--out", args.out, is_dir=True) if args.out else zoo.ZOO_DIR
@@ -574,8 +574,8 @@ def cmd_zoo(args) -> int:
 
 
 def cmd_perf(args) -> int:
-    import algorithms
-    from bench.perf import suite as perf
+    from o3bench import algorithms
+    from o3bench.bench.perf import suite as perf
 
     names = _split(args.algorithms) or algorithms.names()
     for n in names:
@@ -798,10 +798,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from algorithms import UnknownAlgorithmError
-    from bench.store import StoreError
-    from tasks import UnknownTaskError
-    from tasks.datasets.schema import DatasetError
+    from o3bench.algorithms import UnknownAlgorithmError
+    from o3bench.bench.store import StoreError
+    from o3bench.tasks import UnknownTaskError
+    from o3bench.tasks.datasets.schema import DatasetError
 
     args = parser().parse_args(argv)
     try:

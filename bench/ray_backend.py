@@ -27,9 +27,9 @@ import socket
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.cell import Cell, failed_record, run_cell
-from bench.evaluate import EVAL_BATCH
-from bench.runner import WORKER_DEATHS_ALLOWED
+from o3bench.bench.cell import Cell, failed_record, run_cell
+from o3bench.bench.evaluate import EVAL_BATCH
+from o3bench.bench.runner import WORKER_DEATHS_ALLOWED
 
 INSTALL_HINT = "pip install 'o3bench[ray]' (or: pip install 'ray[default]>=2.9')"
 MARKER_PREFIX = ".o3bench-shared-check-"
@@ -143,8 +143,8 @@ def check_shared_checkpoint_dir(ray, checkpoint_dir: Path, timeout_s: float = 12
 
 def node_dataset_path(cell: Cell) -> Path:
     """Where a cell run on this node looks for its dataset (``tasks.datasets.builder.resolve``)."""
-    import tasks
-    from tasks.datasets import builder
+    from o3bench import tasks
+    from o3bench.tasks.datasets import builder
 
     spec = tasks.get(cell.task)
     if cell.dataset in builder.PROFILES:
@@ -160,8 +160,8 @@ def ensure_dataset(cell: Cell, sha256: str, fetch) -> Path:
     """Make this node's copy of ``cell``'s dataset the driver's file, whose sha256 is ``sha256``:
     kept if it is, else written from ``fetch()`` (its bytes), checked first. A built profile in the
     node's cache that differs is replaced; a file a user placed (a path, a DSRL file) never is."""
-    from tasks.datasets import builder
-    from tasks.datasets.io import file_sha256
+    from o3bench.tasks.datasets import builder
+    from o3bench.tasks.datasets.io import file_sha256
 
     target = node_dataset_path(cell)
     host = socket.gethostname()
@@ -273,8 +273,8 @@ class RayPool:
 def put_datasets(ray, cells: list[Cell]) -> dict:
     """The driver's datasets of ``cells`` (already built), each put once in the object store:
     (task, source, dataset seed) -> (sha256, object ref of the file's bytes)."""
-    import tasks
-    from tasks.datasets.builder import resolve
+    from o3bench import tasks
+    from o3bench.tasks.datasets.builder import resolve
 
     out = {}
     for task, source, seed in sorted({(c.task, c.dataset, c.dataset_seed) for c in cells}):

@@ -29,9 +29,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from bench.cell import Cell, checkpoint_is_final, failed_record, run_cell
-from bench.evaluate import EVAL_BATCH
-from bench.store import Store, StoreError
+from o3bench.bench.cell import Cell, checkpoint_is_final, failed_record, run_cell
+from o3bench.bench.evaluate import EVAL_BATCH
+from o3bench.bench.store import Store, StoreError
 
 WORKER_DEATHS_ALLOWED = 2  # a cell whose worker dies a third time is stored as failed
 

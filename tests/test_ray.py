@@ -18,14 +18,14 @@ from pathlib import Path
 
 import pytest
 
-from bench import ray_backend
-from bench.cell import Cell
-from bench.cli import main
-from bench.runner import run_grid
-from bench.store import Store
+from o3bench.bench import ray_backend
+from o3bench.bench.cell import Cell
+from o3bench.bench.cli import main
+from o3bench.bench.runner import run_grid
+from o3bench.bench.store import Store
 from reliability.test_faults import holder_of
-from tasks.datasets import builder
-from tasks.datasets.io import file_sha256
+from o3bench.tasks.datasets import builder
+from o3bench.tasks.datasets.io import file_sha256
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = builder.Profile("quick", n_traj=30, oversample=1.5, noise_levels=(0.0, 1.0))
