@@ -11,7 +11,7 @@ ZOO_PACKAGES = tasks/zoo/packages/bullet tasks/zoo/packages/velocity tasks/zoo/p
 $(VENV)/.installed: pyproject.toml setup.py $(addsuffix /pyproject.toml,$(ZOO_PACKAGES))
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q "$(TORCH)"
-	$(VENV)/bin/pip install -q -e ".[dev,torchrl,minari]" $(addprefix ./,$(ZOO_PACKAGES))
+	$(VENV)/bin/pip install -q -e ".[dev,torchrl,minari,ray]" $(addprefix ./,$(ZOO_PACKAGES))
 	touch $@
 
 .PHONY: install run test
