@@ -446,7 +446,7 @@ def cmd_leaderboard(args) -> int:
 
     if not Path(args.store).exists():
         raise UsageError(f"no store at {args.store}; run `o3bench run` first or pass --store PATH")
-    with Store(args.store) as store:
+    with Store(args.store, readonly=not args.add) as store:  # only --add writes
         records = store.records(status=None)
         from o3bench.leaderboard import external
 

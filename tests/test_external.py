@@ -183,3 +183,20 @@ def test_external_rows_never_enter_the_aggregates(store, tmp_path, capsys, monke
     assert lb(store, "--add", str(path), "--aggregates", "--bootstrap-reps", "100") == 0
     assert "theirs (external: Example Lab)" in capsys.readouterr().out
     assert seen and not any(r.get("external") for r in seen)
+
+
+def test_the_leaderboard_reads_a_store_without_changing_a_byte_of_it(store, capsys):
+    """Regenerating tables from a committed store (docs/results/*.sqlite) must not touch it: only
+    --add writes. A store in rollback-journal mode shows it: opening it for writing switches it to
+    WAL, which rewrites its header."""
+    import hashlib
+    import sqlite3
+
+    db = sqlite3.connect(store)
+    db.execute("PRAGMA journal_mode=DELETE")
+    db.close()
+    before = hashlib.sha256(store.read_bytes()).hexdigest()
+    assert lb(store, "--format", "json") == 0
+    assert json.loads(capsys.readouterr().out)["rows"]
+    assert hashlib.sha256(store.read_bytes()).hexdigest() == before
+    assert sorted(p.name for p in store.parent.iterdir() if p.name.startswith(store.name)) == [store.name]
