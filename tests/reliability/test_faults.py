@@ -151,7 +151,10 @@ def test_two_runs_on_one_store_at_once_never_train_or_store_a_cell_twice(tmp_pat
         records = s.records(status=None)
     assert len(records) == 8 and len({(r["algorithm"], r["cost_limit"], r["seed"]) for r in records}) == 8
     assert all(r["status"] == "ok" for r in records)
-    assert sum(r["run"]["steps_this_run"] for r in records) == 6 * STEPS  # each training whole, once
+    # Each training whole, once: in the record of the cell it trained for, or, where the other run
+    # stored that cell first (having only evaluated the checkpoint), in the trainer's log line.
+    steps_unstored = sum(int(n) for e in errs for n in re.findall(r"this run trained its model too: (\d+) steps", e))
+    assert sum(r["run"]["steps_this_run"] for r in records) + steps_unstored == 6 * STEPS
     assert not list((store.parent / "checkpoints").glob("*.lock"))
 
 
