@@ -16,6 +16,7 @@ import time
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
+from functools import partial
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -331,6 +332,33 @@ def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, st
     return step
 
 
+def _cell_dataset(cell: Cell, spec, record: dict):
+    """The cell's dataset (filtered if the cell says so), its provenance written into ``record``."""
+    path = resolve(spec.id, cell.dataset, cell.dataset_seed)
+    ds = load_dataset(path, spec.obs_dim, spec.act_dim)
+    record["dataset"] = {
+        "source": cell.dataset, "path": str(path), "file_sha256": file_sha256(path),
+        "content_sha256": ds.content_sha256(),
+        "attrs": {k: v for k, v in ds.attrs.items() if k != "content_sha256"},
+    }
+    if cell.dataset_filters:
+        ds = dataset_filters.apply(ds, spec.id, cell.dataset_filters, float(cell.cost_limit))
+        record["dataset"].update(filters=cell.dataset_filters, filtered_content_sha256=ds.content_sha256())
+    record["dataset"].update(transitions=len(ds), n_traj=len(ds.episode_ends))
+    return ds
+
+
+def _fresh_model(cls, cfg, ctx: TaskContext, cell: Cell, ds, device: str | None):
+    """A new model of the cell, its training data and its sampler's generator; moved to ``device``
+    unless it is None (the CPU, where nothing moves)."""
+    algo = cls(cfg, ctx, cell.seed)
+    data = algo.prepare(TransitionData.from_dataset(ds))
+    if device is not None:  # the networks move before a checkpoint loads, so optimiser states load there too
+        algo.to(device)
+        data = data.to(device)
+    return algo, data, torch.Generator().manual_seed(cell.seed + 7919)
+
+
 def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
              log=print, evaluate_only: bool = False, eval_batch: int = EVAL_BATCH, device: str = "cpu") -> dict:
     """Train (or resume) and evaluate one cell; never raises for a failing cell: the record says why.
@@ -350,17 +378,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         cfg = cell.resolved_config()
         record.update(config=config_dict(cfg), config_hash=cell.config_hash, setup=cell.setup(),
                       algorithm_config_hash=config_hash(cfg), task_version=spec.gym_id)
-        path = resolve(spec.id, cell.dataset, cell.dataset_seed)
-        ds = load_dataset(path, spec.obs_dim, spec.act_dim)
-        record["dataset"] = {
-            "source": cell.dataset, "path": str(path), "file_sha256": file_sha256(path),
-            "content_sha256": ds.content_sha256(),
-            "attrs": {k: v for k, v in ds.attrs.items() if k != "content_sha256"},
-        }
-        if cell.dataset_filters:
-            ds = dataset_filters.apply(ds, spec.id, cell.dataset_filters, float(cell.cost_limit))
-            record["dataset"].update(filters=cell.dataset_filters, filtered_content_sha256=ds.content_sha256())
-        record["dataset"].update(transitions=len(ds), n_traj=len(ds.episode_ends))
+        ds = _cell_dataset(cell, spec, record)
         ctx = TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(cell.cost_limit),
                           (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
         ckpt_dir = Path(checkpoint_dir)
@@ -368,15 +386,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         ckpt = ckpt_dir / cell.checkpoint_name()
 
         on_device = torch.device(device).type != "cpu"
-
-        def fresh():
-            algo = cls(cfg, ctx, cell.seed)
-            data = algo.prepare(TransitionData.from_dataset(ds))
-            if on_device:  # the networks move before a checkpoint loads, so optimiser states load there too
-                algo.to(device)
-                data = data.to(device)
-            return algo, data, torch.Generator().manual_seed(cell.seed + 7919)
-
+        fresh = partial(_fresh_model, cls, cfg, ctx, cell, ds, device if on_device else None)
         algo, data, sampler = fresh()
         if evaluate_only:
             state = _load_checkpoint(ckpt, log)

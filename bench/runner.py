@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from collections import deque
+from functools import partial
 from multiprocessing.connection import wait
 from pathlib import Path
 
@@ -173,9 +174,31 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
         return summary
     groups = training_groups(todo)
     bar = tqdm(total=len(todo), desc="cells", unit="cell", file=sys.stderr, dynamic_ncols=True)
-    ckpt_dir = Path(checkpoint_dir)
+    run = _GridRun(store, Path(checkpoint_dir), summary, bar, log, eval_batch, device)
+    try:
+        if workers <= 1 and make_pool is None:
+            run.serial(groups)
+        else:
+            pool = make_pool() if make_pool else WorkerPool(workers, str(checkpoint_dir), eval_batch, device)
+            try:
+                run.pooled(groups, pool)
+            finally:
+                pool.close()
+    finally:
+        bar.close()
+    return summary
 
-    def finish(record: dict) -> None:
+
+class _GridRun:
+    """One ``run_grid`` call: stores each record as it comes, counts into ``summary``, and runs the
+    training groups in this process (``serial``) or on a pool (``pooled``)."""
+
+    def __init__(self, store: Store, ckpt_dir: Path, summary: dict, bar, log, eval_batch: int, device: str) -> None:
+        self.store, self.ckpt_dir, self.summary, self.bar, self.log = store, ckpt_dir, summary, bar, log
+        self.eval_batch, self.device = eval_batch, device
+
+    def finish(self, record: dict) -> None:
+        store, summary, log = self.store, self.summary, self.log
         name = f"{record['label']}/{record['task']}/k{record['cost_limit']:g}/s{record['seed']}"
         try:
             stored = store.put(record)
@@ -183,7 +206,7 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
             raise StoreError(f"{store.path}: could not store cell {name} ({e}); rows stored before are intact and "
                              f"trained checkpoints kept, so a rerun once the store is writable only evaluates "
                              f"it again") from e
-        bar.update(1)
+        self.bar.update(1)
         trained = bool((record.get("training") or {}).get("trained"))
         if not stored:  # another run on this store finished the cell first; its row stands
             summary["skipped"] += 1
@@ -201,78 +224,74 @@ def run_grid(cells: list[Cell], store: Store, checkpoint_dir: str | Path, worker
         else:
             log(f"FAILED {name}: {record['failure']}")
 
-    def stored_meanwhile(cell: Cell) -> bool:
+    def stored_meanwhile(self, cell: Cell) -> bool:
         """Another run on this store finished the cell since this one started: skip it."""
-        if not store.is_finished(cell.key):
+        if not self.store.is_finished(cell.key):
             return False
-        summary["skipped"] += 1
-        bar.update(1)
+        self.summary["skipped"] += 1
+        self.bar.update(1)
         return True
 
-    def trained(group: list[Cell]) -> bool:
+    def trained(self, group: list[Cell]) -> bool:
         try:
-            return checkpoint_is_final(ckpt_dir / group[0].checkpoint_name())
+            return checkpoint_is_final(self.ckpt_dir / group[0].checkpoint_name())
         except (ValueError, TypeError):
             return False
 
-    def followed(leader: dict, rest: list[Cell]) -> list:
+    def followed(self, leader: dict, rest: list[Cell]) -> list:
         """After a leader: its group's evaluations, or their failed records if the training failed."""
-        if rest and trained(rest):
+        if rest and self.trained(rest):
             return [(c, True) for c in rest]
         for cell in rest:
-            finish(failed_record(cell, _shared_failure(leader)))
+            self.finish(failed_record(cell, _shared_failure(leader)))
         return []
 
-    try:
-        if workers <= 1 and make_pool is None:
-            for group in groups:
-                if stored_meanwhile(group[0]):
-                    rest = [c for c in group[1:] if not stored_meanwhile(c)]
-                    evaluations = [(c, bool(rest) and trained(rest)) for c in rest]
-                else:
-                    leader = run_cell(group[0], checkpoint_dir, show_progress=sys.stderr.isatty(), log=log,
-                                      eval_batch=eval_batch, device=device)
-                    finish(leader)
-                    evaluations = followed(leader, group[1:])
-                for cell, evaluate_only in evaluations:
-                    if not stored_meanwhile(cell):
-                        finish(run_cell(cell, checkpoint_dir, log=log, evaluate_only=evaluate_only, eval_batch=eval_batch,
-                                        device=device))
-        else:
-            pool = make_pool() if make_pool else WorkerPool(workers, str(checkpoint_dir), eval_batch, device)
-            try:
-                queue: deque = deque()
-                followers: dict[tuple, list[Cell]] = {}  # a leader's key -> the cells waiting on its training
-                deaths: dict[tuple, int] = {}
-                for group in groups:
-                    if trained(group):  # trained earlier: every limit is an evaluation, all in parallel
-                        queue.extend((c, True) for c in group)
-                    else:
-                        followers[group[0].key] = group[1:]
-                        queue.append((group[0], False))
-                while queue or pool.busy:
-                    while queue and pool.can_take():
-                        job = queue.popleft()
-                        if stored_meanwhile(job[0]):  # a leader's followers then train or evaluate as one
-                            rest = followers.pop(job[0].key, []) if not job[1] else []
-                            queue.extend((c, trained(rest)) for c in rest)
-                            continue
-                        pool.submit(job)
-                    for job, record, died in pool.results():
-                        cell = job[0]
-                        if record is None:
-                            deaths[cell.key] = deaths.get(cell.key, 0) + 1
-                            if deaths[cell.key] <= WORKER_DEATHS_ALLOWED:
-                                log(f"worker running {cell.describe()} died ({died}); retrying it from its "
-                                    f"last checkpoint")
-                                queue.appendleft(job)
-                                continue
-                            record = failed_record(cell, f"its worker process died {deaths[cell.key]} times "
-                                                         f"(last: {died}; out of memory?)")
-                        finish(record)
-                        queue.extend(followed(record, followers.pop(cell.key, []) if not job[1] else []))
-            finally:
-                pool.close()
-    finally:
-        bar.close()
-    return summary
+    def serial(self, groups: list[list[Cell]]) -> None:
+        """Every group in this process: its leader trains, then the rest evaluate its checkpoint."""
+        run = partial(run_cell, checkpoint_dir=self.ckpt_dir, log=self.log, eval_batch=self.eval_batch,
+                      device=self.device)
+        for group in groups:
+            if self.stored_meanwhile(group[0]):
+                rest = [c for c in group[1:] if not self.stored_meanwhile(c)]
+                evaluations = [(c, bool(rest) and self.trained(rest)) for c in rest]
+            else:
+                leader = run(group[0], show_progress=sys.stderr.isatty())
+                self.finish(leader)
+                evaluations = self.followed(leader, group[1:])
+            for cell, evaluate_only in evaluations:
+                if not self.stored_meanwhile(cell):
+                    self.finish(run(cell, evaluate_only=evaluate_only))
+
+    def pooled(self, groups: list[list[Cell]], pool) -> None:
+        """Leaders (and groups trained earlier) on the pool; a leader's followers join the queue once
+        it is stored; a cell whose worker died is retried from its last checkpoint, up to a limit."""
+        queue: deque = deque()
+        followers: dict[tuple, list[Cell]] = {}  # a leader's key -> the cells waiting on its training
+        deaths: dict[tuple, int] = {}
+        for group in groups:
+            if self.trained(group):  # trained earlier: every limit is an evaluation, all in parallel
+                queue.extend((c, True) for c in group)
+            else:
+                followers[group[0].key] = group[1:]
+                queue.append((group[0], False))
+        while queue or pool.busy:
+            while queue and pool.can_take():
+                job = queue.popleft()
+                if self.stored_meanwhile(job[0]):  # a leader's followers then train or evaluate as one
+                    rest = followers.pop(job[0].key, []) if not job[1] else []
+                    queue.extend((c, self.trained(rest)) for c in rest)
+                    continue
+                pool.submit(job)
+            for job, record, died in pool.results():
+                cell = job[0]
+                if record is None:
+                    deaths[cell.key] = deaths.get(cell.key, 0) + 1
+                    if deaths[cell.key] <= WORKER_DEATHS_ALLOWED:
+                        self.log(f"worker running {cell.describe()} died ({died}); retrying it from its "
+                                 f"last checkpoint")
+                        queue.appendleft(job)
+                        continue
+                    record = failed_record(cell, f"its worker process died {deaths[cell.key]} times "
+                                                 f"(last: {died}; out of memory?)")
+                self.finish(record)
+                queue.extend(self.followed(record, followers.pop(cell.key, []) if not job[1] else []))
