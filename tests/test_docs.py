@@ -107,3 +107,21 @@ def test_readme_quick_summary_is_the_stored_quick_run(tmp_path):
         text = render(s.records(status=None), "md", "summary")
     expected = text[text.index("## Summary"):text.index("\n## Provenance")].strip()
     assert between((ROOT / "README.md").read_text(), "quick-summary") == expected
+
+
+def test_the_layout_page_names_every_package_and_only_folders_that_exist():
+    """docs/architecture.md's table is the tree: each Python package of the rooms has a row of its
+    own or is named (`name/`) in its room's row, and every row's folder exists."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    rows = dict(re.findall(r"^\| `([\w/]+)/` \| (.*) \|$", text, re.M))
+    assert {"tasks", "algorithms", "bench", "leaderboard"} <= set(rows)
+    for folder in rows:
+        assert (ROOT / folder).is_dir(), f"docs/architecture.md has a row for {folder}/, which does not exist"
+    for init in sorted(ROOT.glob("*/**/__init__.py")):
+        package = init.parent.relative_to(ROOT)
+        if package.parts[0] not in ("tasks", "algorithms", "bench", "leaderboard") or "packages" in package.parts:
+            continue
+        parent_row = rows.get(str(package.parent), "")
+        assert str(package) in rows or f"`{package.name}/" in parent_row, (
+            f"{package}/ is a package that docs/architecture.md does not name: add a row or name it in "
+            f"{package.parent}/'s row")

@@ -353,7 +353,12 @@ def test_eval_replays_a_stored_cell_and_records_a_video(tmp_path, tiny_datasets,
     capsys.readouterr()
     with Store(store) as s:
         rec = s.records()[0]
+    db = sqlite3.connect(store)
+    db.execute("PRAGMA journal_mode=DELETE")  # a read-write open would switch it back to WAL: its header changes
+    db.close()
+    stored = store.read_bytes()
     assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", "o3srl", "--episodes", "3"]) == 0
+    assert store.read_bytes() == stored  # a replay reads the store, never writes it
     again = json.loads(capsys.readouterr().out)
     assert again["mean_return"] == pytest.approx(rec["mean_return"])  # the same policy, the same episodes
     gif = tmp_path / "ballrun.gif"

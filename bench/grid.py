@@ -1,0 +1,106 @@
+"""A suite's grid: its cells, built and checked before anything runs, and their datasets, built
+once in the driver. ``o3bench run`` and scripts call these; nothing here parses command lines."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+
+from o3bench import algorithms as algorithm_registry
+from o3bench import tasks as task_registry
+from o3bench.bench import suites
+from o3bench.bench.cell import Cell
+
+
+class GridError(ValueError):
+    """A grid that cannot run as asked (an invalid limit, seed, episode or step count, an override
+    of an algorithm the run does not include, a bad option): the message names the option."""
+
+
+def build_cells(suite: str, tasks: list[str] | None = None, algorithms: list[str] | None = None,
+                cost_limits: list[float] | None = None, seeds: list[int] | None = None, steps: int | None = None,
+                episodes: int | None = None, dataset: str | dict[str, str] | None = None,
+                overrides: dict[str, dict] | None = None) -> list[Cell]:
+    """The cells of ``suite`` (a name or a TOML path), each option given replacing the suite's:
+    ``dataset`` a source for every task or one per task id; ``overrides`` algorithm options by
+    algorithm or variant name (``"*"``: every algorithm). Every check runs now, before anything is
+    built or trained; a bad value raises ``GridError`` naming the option."""
+    suite = suites.load(suite)
+    task_ids = tasks or suite.tasks
+    algo_names = algorithms or suite.algorithms
+    limits = cost_limits or suite.cost_limits
+    seeds = seeds or suite.seeds
+    episodes = episodes if episodes is not None else suite.episodes
+    for t in task_ids:
+        spec = task_registry.get(t)  # unknown ids raise with a suggestion
+        if not spec.runnable:
+            raise GridError(f"task {spec.id!r} has no native environment yet; see `o3bench tasks` for runnable ones")
+    resolved = {}
+    for a in algo_names:
+        algo, config, variant = suite.resolve(a)
+        algorithm_registry.get(algo)  # unknown names raise with a suggestion
+        resolved[a] = (algo, config, variant)
+    for k in limits:
+        if not math.isfinite(k) or k < 0:
+            raise GridError(f"cost limit {k:g} is invalid: cost limits are episode cost budgets, >= 0")
+    if episodes < 1:
+        raise GridError(f"--episodes must be >= 1, got {episodes}")
+    if problem := suites.seed_problem(seeds):
+        raise GridError(problem)
+    if episodes > suites.MAX_EPISODES:
+        raise GridError(f"--episodes must be <= {suites.MAX_EPISODES}, got {episodes}")
+    if len(set(seeds)) != len(seeds) or len(set(limits)) != len(limits):
+        raise GridError("--seeds and --cost-limits must not repeat a value")
+    if steps is not None and steps < 1:
+        raise GridError(f"--steps must be >= 1, got {steps}")
+    source = dataset or suite.dataset
+    sets = overrides or {}
+    unknown = [a for a in sets if a != "*" and a not in algo_names and a not in {r[0] for r in resolved.values()}]
+    if unknown:
+        raise GridError(f"--set names algorithm {unknown[0]!r}, which this run does not include")
+    cells = []
+    for a in algo_names:
+        algo, config, variant = resolved[a]
+        config.update(sets.get("*", {}))
+        config.update(sets.get(algo, {}))
+        config.update(sets.get(a, {}))
+        if steps is not None:
+            config["total_steps"] = steps
+        for t in task_ids:
+            for k in limits:
+                for s in seeds:
+                    tid = task_registry.get(t).id
+                    data = source.get(tid, "quick") if isinstance(source, dict) else source
+                    cells.append(Cell(algo, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
+                                      suite.name, suite.checkpoint_every, variant, dict(suite.dataset_filters),
+                                      metrics_every=suite.metrics_every))
+    for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
+        try:
+            c.resolved_config()  # bad options fail now, before anything runs
+        except (ValueError, TypeError) as e:
+            raise GridError(str(e)) from None
+    return cells
+
+
+def prepare_datasets(cells: list) -> None:
+    """Build missing datasets once, in the driver, before any worker needs them, and refuse what no
+    cell could train on (a malformed file, a file of another task, filters that fit no data) now,
+    instead of storing a failed row per cell."""
+    from o3bench.tasks.datasets import filters
+    from o3bench.tasks.datasets.builder import resolve
+    from o3bench.tasks.datasets.io import load_dataset
+
+    for task, source, seed in sorted({(c.task, c.dataset, c.dataset_seed) for c in cells}):
+        t0 = time.time()
+        path = resolve(task, source, seed)
+        if time.time() - t0 > 0.5:
+            print(f"o3bench run: built dataset {path} ({time.time() - t0:.0f}s)", file=sys.stderr)
+        spec = task_registry.get(task)
+        ds = load_dataset(path, spec.obs_dim, spec.act_dim)
+        for options, limit in sorted({(json.dumps(c.dataset_filters, sort_keys=True), c.cost_limit) for c in cells
+                                      if (c.task, c.dataset, c.dataset_seed) == (task, source, seed)
+                                      and c.dataset_filters}):
+            filters.check_options(json.loads(options), task)
+            filters.apply(ds, task, json.loads(options), limit)
