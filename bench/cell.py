@@ -67,6 +67,12 @@ class Cell:
     def resolved_config(self):
         return make_config(algorithms.get(self.algorithm).Config, self.config)
 
+    def task_context(self) -> TaskContext:
+        """The task as the cell's algorithm sees it: sizes, horizon, this cell's limit, the reward range."""
+        spec = tasks.get(self.task)
+        return TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(self.cost_limit),
+                           (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
+
     def setup(self) -> dict:
         """Everything besides the algorithm's options that changes a cell's numbers."""
         return {"dataset": self.dataset, "dataset_seed": self.dataset_seed,
@@ -332,8 +338,11 @@ def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, st
     return step
 
 
-def _cell_dataset(cell: Cell, spec, record: dict):
-    """The cell's dataset (filtered if the cell says so), its provenance written into ``record``."""
+def cell_dataset(cell: Cell, record: dict | None = None):
+    """The cell's dataset (filtered if the cell says so), its provenance written into ``record``
+    where one is given."""
+    spec = tasks.get(cell.task)
+    record = {} if record is None else record
     path = resolve(spec.id, cell.dataset, cell.dataset_seed)
     ds = load_dataset(path, spec.obs_dim, spec.act_dim)
     record["dataset"] = {
@@ -348,15 +357,21 @@ def _cell_dataset(cell: Cell, spec, record: dict):
     return ds
 
 
-def _fresh_model(cls, cfg, ctx: TaskContext, cell: Cell, ds, device: str | None):
-    """A new model of the cell, its training data and its sampler's generator; moved to ``device``
-    unless it is None (the CPU, where nothing moves)."""
-    algo = cls(cfg, ctx, cell.seed)
+def build_algorithm(cell: Cell, ds, device: str | None = None):
+    """The cell's algorithm, new, and its training data prepared from ``ds`` (``cell_dataset``): how
+    the cell trains it, the replay rebuilds it and a diagnostic reads it. Moved to ``device`` unless
+    it is None (the CPU, where nothing moves)."""
+    algo = algorithms.get(cell.algorithm)(cell.resolved_config(), cell.task_context(), cell.seed)
     data = algo.prepare(TransitionData.from_dataset(ds))
     if device is not None:  # the networks move before a checkpoint loads, so optimiser states load there too
         algo.to(device)
         data = data.to(device)
-    return algo, data, torch.Generator().manual_seed(cell.seed + 7919)
+    return algo, data
+
+
+def _fresh_model(cell: Cell, ds, device: str | None):
+    """A new model of the cell, its training data and its sampler's generator."""
+    return (*build_algorithm(cell, ds, device), torch.Generator().manual_seed(cell.seed + 7919))
 
 
 def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False, parent_pid: int | None = None,
@@ -374,19 +389,16 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
     try:
         torch.set_num_threads(1)
         spec = tasks.get(cell.task)
-        cls = algorithms.get(cell.algorithm)
         cfg = cell.resolved_config()
         record.update(config=config_dict(cfg), config_hash=cell.config_hash, setup=cell.setup(),
                       algorithm_config_hash=config_hash(cfg), task_version=spec.gym_id)
-        ds = _cell_dataset(cell, spec, record)
-        ctx = TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(cell.cost_limit),
-                          (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
+        ds = cell_dataset(cell, record)
         ckpt_dir = Path(checkpoint_dir)
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         ckpt = ckpt_dir / cell.checkpoint_name()
 
         on_device = torch.device(device).type != "cpu"
-        fresh = partial(_fresh_model, cls, cfg, ctx, cell, ds, device if on_device else None)
+        fresh = partial(_fresh_model, cell, ds, device if on_device else None)
         algo, data, sampler = fresh()
         if evaluate_only:
             state = _load_checkpoint(ckpt, log)

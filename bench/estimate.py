@@ -83,15 +83,14 @@ def probe(cell: Cell, updates: int = 3, act_steps: int = 50) -> Rates:
     """Time ``updates`` gradient steps on random batches and ``act_steps`` actions on the task's env."""
     from o3bench import algorithms
     from o3bench import tasks
-    from o3bench.algorithms.base import BudgetState, TaskContext
+    from o3bench.algorithms.base import BudgetState
     from o3bench.bench.perf.common import random_data
 
     spec = tasks.get(cell.task)
     env = tasks.make(spec.id)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     cls = algorithms.get(cell.algorithm)
-    algo = cls(cell.resolved_config(), TaskContext(spec.id, obs_dim, act_dim, spec.episode_len, float(cell.cost_limit)),
-               cell.seed)
+    algo = cls(cell.resolved_config(), cell.task_context(), cell.seed)
     data = algo.prepare(random_data(4096, obs_dim, act_dim, spec.episode_len, cell.seed, cost_rate=0.02))
     batch_size = int(getattr(algo.config, "batch_size", 256))
     gen = torch.Generator().manual_seed(0)

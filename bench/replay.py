@@ -1,7 +1,8 @@
 """Re-evaluate a stored cell from its final checkpoint, optionally recording a video (GIF).
 
 The checkpoint is loaded with ``weights_only=True``; the dataset is only re-read to rebuild the
-algorithm's data-dependent parts (state statistics, BC-Safe's filter), exactly as in training.
+algorithm's data-dependent parts (state statistics, BC-Safe's filter), by the cell's own
+``build_algorithm``, exactly as in training.
 """
 
 from __future__ import annotations
@@ -10,15 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from o3bench import algorithms
 from o3bench import tasks
-from o3bench.algorithms.base import BudgetState, TaskContext, make_config
-from o3bench.algorithms.core.sampling import TransitionData
-from o3bench.bench.cell import Cell, _load_checkpoint
+from o3bench.algorithms.base import BudgetState
+from o3bench.bench.cell import Cell, _load_checkpoint, build_algorithm, cell_dataset
 from o3bench.bench.evaluate import eval_seed
-from o3bench.tasks.datasets import filters as dataset_filters
-from o3bench.tasks.datasets.builder import resolve
-from o3bench.tasks.datasets.io import load_dataset
 
 
 def load_trained(record: dict, checkpoint_dir: str | Path):
@@ -30,16 +26,7 @@ def load_trained(record: dict, checkpoint_dir: str | Path):
     cell = Cell(c["algorithm"], c["task"], c["cost_limit"], c["seed"], c["config"], c["episodes"], c["dataset"],
                 c["dataset_seed"], c.get("suite"), c["checkpoint_every"], c.get("variant"),
                 c.get("dataset_filters") or {})
-    spec = tasks.get(cell.task)
-    cls = algorithms.get(cell.algorithm)
-    cfg = make_config(cls.Config, cell.config)
-    ctx = TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, float(cell.cost_limit),
-                      (spec.reward_min, spec.reward_max) if spec.reward_max is not None else None)
-    algo = cls(cfg, ctx, cell.seed)
-    ds = load_dataset(resolve(spec.id, cell.dataset, cell.dataset_seed), spec.obs_dim, spec.act_dim)
-    if cell.dataset_filters:
-        ds = dataset_filters.apply(ds, spec.id, cell.dataset_filters, float(cell.cost_limit))
-    algo.prepare(TransitionData.from_dataset(ds))
+    algo, _ = build_algorithm(cell, cell_dataset(cell))  # as the cell built it, on the same data
     # The file the record was evaluated from (records name it); older records: the cell's name for it.
     path = Path(checkpoint_dir) / ((record.get("checkpoint") or {}).get("file") or cell.checkpoint_name())
     state = _load_checkpoint(path, log=lambda m: None)

@@ -26,12 +26,8 @@ import math
 import numpy as np
 import torch
 
-from o3bench import algorithms
 from o3bench import tasks
-from o3bench.algorithms.base import TaskContext, make_config
-from o3bench.algorithms.core.sampling import TransitionData
-from o3bench.tasks.datasets.builder import resolve
-from o3bench.tasks.datasets.io import load_dataset
+from o3bench.bench.cell import Cell, build_algorithm, cell_dataset
 
 
 def realised_values(costs: list[float], threshold: float, gamma: float, horizon: int) -> dict[str, float]:
@@ -68,14 +64,14 @@ def measure(task_id: str, arm: int, steps: int, cost_limit: float, episodes: int
             time_limits: str | None = None, threshold_mapping: str | None = None) -> dict:
     torch.set_num_threads(1)
     spec = tasks.get(task_id)
-    ds = load_dataset(resolve(spec.id, dataset, 0), spec.obs_dim, spec.act_dim)
-    cls = algorithms.get("fixed_lambda")
     chosen = {"cost_target_twin": cost_target_twin, "cost_read_twin": cost_read_twin, "time_limits": time_limits,
               "threshold_mapping": threshold_mapping}
-    cfg = make_config(cls.Config, {"total_steps": steps, "fixed_arm": arm, "critic_mode": "separate",
-                                   **{k: v for k, v in chosen.items() if v is not None}})
-    algo = cls(cfg, TaskContext(spec.id, spec.obs_dim, spec.act_dim, spec.episode_len, cost_limit, None), seed)
-    data = algo.prepare(TransitionData.from_dataset(ds))
+    # The model a cell of fixed_lambda at this arm trains, built as the cell builds it.
+    cell = Cell("fixed_lambda", spec.id, float(cost_limit), seed, {"total_steps": steps, "fixed_arm": arm,
+                "critic_mode": "separate", **{k: v for k, v in chosen.items() if v is not None}}, episodes, dataset)
+    ds = cell_dataset(cell)
+    algo, data = build_algorithm(cell, ds)
+    cfg = algo.config
     gen = torch.Generator().manual_seed(seed + 1)
     trace = []
     for step in range(1, steps + 1):
