@@ -26,6 +26,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from o3bench.leaderboard.table import _name  # noqa: E402  (the one name of an entry: its label, else its algorithm)
+
 
 def _save(fig, path: str | Path, dpi: int = 110) -> Path:
     """Write a figure as PNG (no software tag, so the same store gives the same bytes) and close it."""
@@ -34,10 +36,6 @@ def _save(fig, path: str | Path, dpi: int = 110) -> Path:
     fig.savefig(path, dpi=dpi, metadata={"Software": None})
     plt.close(fig)
     return path
-
-
-def _name(r: dict) -> str:
-    return r.get("label") or r["algorithm"]
 
 
 def arm_probabilities(record: dict, path: str | Path) -> Path:
@@ -223,7 +221,7 @@ def curve_groups(records: list[dict]) -> dict[tuple[str, str], dict[str, dict[in
     """(label, task) -> series -> seed -> the training's ``curves``, for the records that carry one.
     A series is a cost limit ("κ=5"), or "every κ" where the training is shared by every limit (its
     records at several limits hold one curve, drawn once)."""
-    from o3bench.leaderboard.table import _labels, _name
+    from o3bench.leaderboard.table import _labels
 
     ok = [r for r in records if r.get("status") == "ok" and not r.get("external")]
     names = _labels(ok)
