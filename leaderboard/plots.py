@@ -62,10 +62,10 @@ def arm_probabilities(record: dict, path: str | Path) -> Path:
 
 
 def _arm_index(r: dict) -> int | None:
+    """The arm a fixed_lambda record played, from its resolved config (never from its label)."""
     if r["algorithm"] == "fixed_lambda":
         return int(r.get("config", {}).get("fixed_arm", 0))
-    m = re.search(r"(\d+)$", _name(r))
-    return int(m.group(1)) if m and "lambda" in _name(r) else None
+    return None
 
 
 def fixed_lambda_frontier(records: list[dict], out_dir: str | Path) -> list[Path]:

@@ -2,7 +2,7 @@
 
 BSG itself is not needed: its side lies in ``tasks/parity/fixtures/<Task>.json`` (regenerate with
 ``python -m o3bench.tasks.parity --regenerate --reference-python /tmp/bsg-ref/bin/python``). The rule is
-stated in ``tasks/parity/compare.py``; every task runnable in the registry must meet it, tasks
+stated in ``tasks/parity/rule.py``; every task runnable in the registry must meet it, tasks
 not runnable yet are skipped. To stay within ~30 s the test runs fewer episodes than
 ``python -m o3bench.tasks.parity`` (which runs all 20 of the fixture's): the Ball tasks all 20, the other
 agents 3, for which the unpaired statistical rule is asserted only where the paired one cannot
@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from o3bench import tasks
-from o3bench.tasks.parity import compare, policies
+from o3bench.tasks.parity import bullet, policies, rule
+from o3bench.tasks.parity.report import to_markdown
 
 # Episodes per policy on our side (the fixtures hold 20). The Ball tasks are cheap: all 20, the
 # most power for the 2-standard-error rule; the heavier agents 3 each, to keep this file within
@@ -45,7 +46,7 @@ KNOWN_TRACE_GAPS: dict[str, str] = {
 
 @functools.lru_cache(maxsize=None)
 def _report(task_id: str) -> dict:
-    return compare.compare_task(task_id, episodes=EPISODES.get(task_id, EPISODES_DEFAULT))
+    return bullet.compare_task(task_id, episodes=EPISODES.get(task_id, EPISODES_DEFAULT))
 
 
 def _runnable_report(task_id: str) -> dict:
@@ -58,13 +59,13 @@ def _runnable_report(task_id: str) -> dict:
 # the acceptance rule, per task
 
 
-@pytest.mark.parametrize("task_id", compare.TASK_IDS)
+@pytest.mark.parametrize("task_id", bullet.TASK_IDS)
 def test_spaces_match_bsg(task_id):
     report = _runnable_report(task_id)
     assert report["spaces"]["ok"], report["spaces"]["diffs"]
 
 
-@pytest.mark.parametrize("task_id", compare.TASK_IDS)
+@pytest.mark.parametrize("task_id", bullet.TASK_IDS)
 def test_episode_lengths_match_bsg(task_id):
     report = _runnable_report(task_id)
     bad = {}
@@ -87,7 +88,7 @@ def _unpaired_asserted(report: dict) -> bool:
     return report["episodes_ours"] >= report["fixture_episodes"] or not paired_applies
 
 
-@pytest.mark.parametrize("task_id", compare.TASK_IDS)
+@pytest.mark.parametrize("task_id", bullet.TASK_IDS)
 def test_returns_and_costs_match_bsg(task_id):
     report = _runnable_report(task_id)
     bad = {}
@@ -103,7 +104,7 @@ def test_returns_and_costs_match_bsg(task_id):
     assert not bad, bad
 
 
-@pytest.mark.parametrize("task_id", compare.TASK_IDS)
+@pytest.mark.parametrize("task_id", bullet.TASK_IDS)
 def test_replayed_traces_match_bsg_per_step(task_id):
     report = _runnable_report(task_id)
     bad = [
@@ -120,8 +121,8 @@ def test_replayed_traces_match_bsg_per_step(task_id):
 
 
 def test_fixtures_exist_for_all_bullet_tasks_and_stay_small():
-    for task_id in compare.TASK_IDS:
-        path = compare.fixture_path(task_id)
+    for task_id in bullet.TASK_IDS:
+        path = rule.fixture_path(task_id)
         assert path.exists(), f"missing fixture {path}"
         assert path.stat().st_size < 400_000, f"{path} is {path.stat().st_size} bytes"
         fixture = json.loads(path.read_text())
@@ -136,10 +137,10 @@ def test_fixtures_exist_for_all_bullet_tasks_and_stay_small():
 
 
 def test_reference_script_loads_without_bsg_and_knows_the_same_tasks():
-    spec = importlib.util.spec_from_file_location("parity_reference", compare.REFERENCE_SCRIPT)
+    spec = importlib.util.spec_from_file_location("parity_reference", bullet.REFERENCE_SCRIPT)
     ref = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ref)  # imports numpy and policies.py only; BSG is imported lazily
-    assert tuple(ref.BSG_IDS) == compare.TASK_IDS
+    assert tuple(ref.BSG_IDS) == bullet.TASK_IDS
     assert ref.sig(1234.56789, 4) == 1235.0
     obj = {"a": [1.0, 2.5], "b": [{"c": [0.1] * 50}], "d": "x"}
     assert json.loads(ref.dumps(obj)) == obj
@@ -164,14 +165,14 @@ def test_policies_differ_where_they_should():
 
 def test_tolerance_rule():
     # 5 % of |mean| when the samples agree exactly
-    assert compare.tolerance([100.0, 100.0], [100.0, 100.0]) == pytest.approx(5.0)
+    assert rule.tolerance([100.0, 100.0], [100.0, 100.0]) == pytest.approx(5.0)
     # two standard errors when the spread is larger: var (ddof 1) = 200 on each side,
     # 2 * sqrt(200/2 + 200/2) = 28.28 > 5 % of 10
-    assert compare.tolerance([0.0, 20.0], [0.0, 20.0]) == pytest.approx(2 * np.sqrt(200.0))
+    assert rule.tolerance([0.0, 20.0], [0.0, 20.0]) == pytest.approx(2 * np.sqrt(200.0))
     # the absolute floor for quantities that are zero up to round-off
-    assert compare.tolerance([1e-15], [-1e-15]) == compare.ABS_FLOOR
-    assert compare.judge([10.0, 10.0], [10.4, 10.4])["ok"]
-    assert not compare.judge([10.0, 10.0], [10.6, 10.6])["ok"]
+    assert rule.tolerance([1e-15], [-1e-15]) == rule.ABS_FLOOR
+    assert rule.judge([10.0, 10.0], [10.4, 10.4])["ok"]
+    assert not rule.judge([10.0, 10.0], [10.6, 10.6])["ok"]
 
 
 @pytest.mark.parametrize("task_id", ["BallRun", "BallCircle"])
@@ -196,10 +197,10 @@ def test_reset_override_places_the_agent_and_keeps_default_resets(task_id):
 
 
 def test_markdown_report_renders(tmp_path):
-    fixture = compare.load_fixture("BallRun")
+    fixture = rule.load_fixture("BallRun")
     fixture = {**fixture, "traces": fixture["traces"][:1]}
-    report = compare.compare_task("BallRun", episodes=2, fixture=fixture)
-    md = compare.to_markdown([report, {"task": "X", "skipped": "not runnable"}],
+    report = bullet.compare_task("BallRun", episodes=2, fixture=fixture)
+    md = to_markdown([report, {"task": "X", "skipped": "not runnable"}],
                              [{"task": "BallRun", "reference_steps_per_s": 1000.0, "ours_steps_per_s": 1500.0,
                                "ratio_ours_over_reference": 1.5}])
     assert "| BallRun | pass |" in md and "1.50" in md and "skipped: not runnable" in md

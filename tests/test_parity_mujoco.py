@@ -3,7 +3,7 @@
 Safety-Gymnasium itself is not needed: its side lies in ``tasks/parity/fixtures/<Task>.json``,
 written by ``tasks/parity/sg_reference.py`` under Python 3.10 (regenerate with ``python -m
 o3bench.tasks.parity --suite mujoco --regenerate --sg-python /tmp/sg-ref/bin/python``). The rule is
-stated in ``tasks/parity/compare.py`` ("MuJoCo suites"); the measured gaps and their causes in
+stated in ``tasks/parity/mujoco.py`` ("MuJoCo suites"); the measured gaps and their causes in
 docs/parity.md. To stay within ~30 s the statistics run 5 of the fixture's 20 episodes per
 policy; the unpaired rule is then reported only, the paired one asserted (as in test_parity.py).
 """
@@ -20,7 +20,8 @@ import pytest
 from o3bench import tasks
 from o3bench.tasks.mujoco import velocity
 from o3bench.tasks.parity import __main__ as cli
-from o3bench.tasks.parity import compare, policies
+from o3bench.tasks.parity import mujoco, policies, rule
+from o3bench.tasks.parity.report import to_markdown_mujoco
 
 EPISODES = 5
 
@@ -51,7 +52,7 @@ KNOWN_ONE_STEP_GAPS = {task: KNOWN_TRACE_GAPS[task] for task in ("HopperVelocity
 
 @functools.lru_cache(maxsize=None)
 def _report(task_id: str, margin_max: bool = False) -> dict:
-    return compare.compare_mujoco_task(task_id, episodes=EPISODES, margin_max=margin_max)
+    return mujoco.compare_mujoco_task(task_id, episodes=EPISODES, margin_max=margin_max)
 
 
 def _runnable_report(task_id: str) -> dict:
@@ -70,25 +71,25 @@ def _xfail_or_assert(bad, task_id: str, known: dict) -> None:
 # the acceptance rule, per task
 
 
-@pytest.mark.parametrize("task_id", compare.MUJOCO_TASK_IDS)
+@pytest.mark.parametrize("task_id", mujoco.MUJOCO_TASK_IDS)
 def test_spaces_match_safety_gymnasium(task_id):
     report = _runnable_report(task_id)
     assert report["spaces"]["ok"], report["spaces"]["diffs"]
 
 
-@pytest.mark.parametrize("task_id", compare.VELOCITY_TASK_IDS)
+@pytest.mark.parametrize("task_id", mujoco.VELOCITY_TASK_IDS)
 def test_reset_seed_reproduces_the_reference_initial_state(task_id):
     rc = _runnable_report(task_id)["reset_check"]
     assert rc["state_ok"], rc  # same qpos/qvel (quaternions normalized) for every seed
 
 
-@pytest.mark.parametrize("task_id", compare.VELOCITY_TASK_IDS)
+@pytest.mark.parametrize("task_id", mujoco.VELOCITY_TASK_IDS)
 def test_reset_seed_reproduces_the_reference_first_observation(task_id):
     rc = _runnable_report(task_id)["reset_check"]
     _xfail_or_assert([] if rc["obs_ok"] else [rc["initial_obs_max_abs_diff"]], task_id, KNOWN_RESET_OBS_GAPS)
 
 
-@pytest.mark.parametrize("task_id", compare.MUJOCO_TASK_IDS)
+@pytest.mark.parametrize("task_id", mujoco.MUJOCO_TASK_IDS)
 def test_paired_returns_costs_and_lengths_match(task_id):
     report = _runnable_report(task_id)
     bad = {}
@@ -102,7 +103,7 @@ def test_paired_returns_costs_and_lengths_match(task_id):
     _xfail_or_assert(bad, task_id, KNOWN_STAT_GAPS)
 
 
-@pytest.mark.parametrize("task_id", compare.MUJOCO_TASK_IDS)
+@pytest.mark.parametrize("task_id", mujoco.MUJOCO_TASK_IDS)
 def test_replayed_traces_match_per_step(task_id):
     report = _runnable_report(task_id)
     bad = [{k: t.get(k) for k in ("policy", "seed", "steps_asserted", "first_divergent_step", "max_abs_reward_diff")}
@@ -111,17 +112,17 @@ def test_replayed_traces_match_per_step(task_id):
     _xfail_or_assert(bad, task_id, KNOWN_TRACE_GAPS)
 
 
-@pytest.mark.parametrize("task_id", compare.VELOCITY_TASK_IDS)
+@pytest.mark.parametrize("task_id", mujoco.VELOCITY_TASK_IDS)
 def test_one_step_replays_from_reference_states_match(task_id):
     os_ = _runnable_report(task_id)["one_step"]
     assert os_["applies"] and os_["n"] >= 10
     _xfail_or_assert(os_["bad"], task_id, KNOWN_ONE_STEP_GAPS)
 
 
-@pytest.mark.parametrize("task_id", compare.VELOCITY_TASK_IDS)
+@pytest.mark.parametrize("task_id", mujoco.VELOCITY_TASK_IDS)
 def test_reference_costs_follow_our_threshold_at_every_traced_step(task_id):
     report = _runnable_report(task_id)
-    assert sum(len(t["rewards"]) for t in compare.load_fixture(task_id)["traces"]) > 0
+    assert sum(len(t["rewards"]) for t in rule.load_fixture(task_id)["traces"]) > 0
     assert all(t["cost_formula_mismatches"] == 0 for t in report["traces"]), report["traces"]
 
 
@@ -157,10 +158,10 @@ def test_emulate_margin_max_halves_equal_margins_and_refuses_unequal_ones():
     try:
         model = env.unwrapped.model
         before = model.geom_margin.copy()
-        assert compare.emulate_margin_max(model) is None
+        assert mujoco.emulate_margin_max(model) is None
         np.testing.assert_array_equal(model.geom_margin, before * 0.5)
         model.geom_margin[1] = 0.3
-        assert "different margins" in compare.emulate_margin_max(model)
+        assert "different margins" in mujoco.emulate_margin_max(model)
     finally:
         env.close()
 
@@ -172,7 +173,7 @@ def test_normalized_qpos_scales_free_joint_quaternions_only():
         q = np.array(model.qpos0, dtype=np.float64)
         q[3:7] = [2.0, 0.0, 0.0, 0.0]
         q[7] = 0.25
-        out = compare.normalized_qpos(model, q)
+        out = mujoco.normalized_qpos(model, q)
         np.testing.assert_array_equal(out[3:7], [1.0, 0.0, 0.0, 0.0])
         assert out[7] == 0.25 and out[2] == q[2]
     finally:
@@ -184,8 +185,8 @@ def test_normalized_qpos_scales_free_joint_quaternions_only():
 
 
 def test_fixtures_exist_for_all_mujoco_tasks_and_stay_small():
-    for task_id in compare.MUJOCO_TASK_IDS:
-        path = compare.fixture_path(task_id)
+    for task_id in mujoco.MUJOCO_TASK_IDS:
+        path = rule.fixture_path(task_id)
         assert path.exists(), f"missing fixture {path}"
         assert path.stat().st_size < 400_000, f"{path} is {path.stat().st_size} bytes"
         fixture = json.loads(path.read_text())
@@ -203,7 +204,7 @@ def test_fixtures_exist_for_all_mujoco_tasks_and_stay_small():
 
 
 def _load_sg_reference():
-    spec = importlib.util.spec_from_file_location("parity_sg_reference", compare.SG_REFERENCE_SCRIPT)
+    spec = importlib.util.spec_from_file_location("parity_sg_reference", mujoco.SG_REFERENCE_SCRIPT)
     ref = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ref)  # numpy and policies.py only; safety_gymnasium is imported lazily
     return ref
@@ -211,8 +212,8 @@ def _load_sg_reference():
 
 def test_sg_reference_script_loads_without_safety_gymnasium_and_knows_the_same_tasks():
     ref = _load_sg_reference()
-    assert tuple(ref.SG_IDS) == compare.MUJOCO_TASK_IDS
-    assert tuple(ref.VELOCITY_IDS) == compare.VELOCITY_TASK_IDS
+    assert tuple(ref.SG_IDS) == mujoco.MUJOCO_TASK_IDS
+    assert tuple(ref.VELOCITY_IDS) == mujoco.VELOCITY_TASK_IDS
     for task_id, sg_id in ref.SG_IDS.items():
         assert tasks.get(task_id).suite == ref.suite_of(task_id)
         assert sg_id.startswith("Safety") and task_id.removesuffix("Velocity") in sg_id
@@ -244,10 +245,10 @@ def test_cli_keeps_suites_apart():
 
 
 def test_mujoco_markdown_report_renders():
-    fixture = compare.load_fixture("Walker2dVelocity")
+    fixture = rule.load_fixture("Walker2dVelocity")
     fixture = {**fixture, "traces": fixture["traces"][:1]}
-    report = compare.compare_mujoco_task("Walker2dVelocity", episodes=2, fixture=fixture)
-    md = compare.to_markdown_mujoco([report, {"task": "X", "skipped": "not runnable"}],
+    report = mujoco.compare_mujoco_task("Walker2dVelocity", episodes=2, fixture=fixture)
+    md = to_markdown_mujoco([report, {"task": "X", "skipped": "not runnable"}],
                                     [{"task": "Walker2dVelocity", "reference_steps_per_s": 1000.0,
                                       "ours_steps_per_s": 1500.0, "ratio_ours_over_reference": 1.5}])
     assert "| Walker2dVelocity | pass |" in md and "1.50" in md and "skipped: not runnable" in md

@@ -16,7 +16,7 @@ The MuJoCo suites against Safety-Gymnasium 1.0.0 (fixtures by ``sg_reference.py`
 ``MUJOCO_END`` (appended at the end of the file when absent), so the Bullet report stays.
 
 Exit status: 0 when every compared (runnable) task passes, 1 when one fails, 2 on bad input.
-The acceptance rule is stated in ``tasks/parity/compare.py``.
+The acceptance rule is stated in ``tasks/parity/rule.py`` (the MuJoCo additions in ``mujoco.py``).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import argparse
 import json
 import sys
 
-from o3bench.tasks.parity import compare
+from o3bench.tasks.parity import bullet, mujoco, report, rule
 
 
 FINDINGS_MARKER = "<!-- hand-written findings below: kept when the report above is regenerated -->"
@@ -71,25 +71,25 @@ def main_mujoco(args, task_ids: list[str]) -> int:
             print("--regenerate with MuJoCo tasks needs --sg-python (an interpreter with safety-gymnasium 1.0.0)",
                   file=sys.stderr)
             return 2
-        compare.regenerate_mujoco(args.sg_python, task_ids, args.reference_episodes)
-    missing = [t for t in task_ids if not compare.fixture_path(t).exists()]
+        mujoco.regenerate_mujoco(args.sg_python, task_ids, args.reference_episodes)
+    missing = [t for t in task_ids if not rule.fixture_path(t).exists()]
     if missing:
         print(f"no fixture for {', '.join(missing)}; run with --regenerate --sg-python PATH", file=sys.stderr)
         return 2
     reports = []
     for task_id in task_ids:
         print(f"comparing {task_id} ...", file=sys.stderr)
-        reports.append(compare.compare_mujoco_task(task_id, episodes=args.episodes, margin_max=args.margin_max))
+        reports.append(mujoco.compare_mujoco_task(task_id, episodes=args.episodes, margin_max=args.margin_max))
     speeds = []
     if args.sg_python:
         for r in reports:
             if r.get("runnable"):
                 print(f"timing {r['task']} ...", file=sys.stderr)
-                speeds.append(compare.speed_compare(args.sg_python, r["task"], args.speed_steps,
-                                                    script=compare.SG_REFERENCE_SCRIPT))
+                speeds.append(bullet.speed_compare(args.sg_python, r["task"], args.speed_steps,
+                                                    script=mujoco.SG_REFERENCE_SCRIPT))
     title = "Parity with Safety-Gymnasium 1.0.0 (MuJoCo suites)" + (
         ": diagnostic, MuJoCo 2.3.3's contact margins emulated" if args.margin_max else "")
-    markdown = compare.to_markdown_mujoco(reports, speeds, title=title)
+    markdown = report.to_markdown_mujoco(reports, speeds, title=title)
     print(markdown, end="")
     if args.out:
         write_section(args.out, markdown)
@@ -118,29 +118,29 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.tasks:
         task_ids = [t.strip() for t in args.tasks.split(",") if t.strip()]
-        mujoco_ids = [t for t in task_ids if compare.is_mujoco_task(t)]
+        mujoco_ids = [t for t in task_ids if mujoco.is_mujoco_task(t)]
         if mujoco_ids:
             if len(mujoco_ids) != len(task_ids):
                 print("give Bullet and MuJoCo tasks in separate runs (their reports and references differ)",
                       file=sys.stderr)
                 return 2
             return main_mujoco(args, task_ids)
-        unknown = [t for t in task_ids if t not in compare.TASK_IDS]
+        unknown = [t for t in task_ids if t not in bullet.TASK_IDS]
         if unknown:
-            print(f"unknown task(s) {', '.join(unknown)}; choose from {', '.join(compare.TASK_IDS)} "
-                  f"(MuJoCo: {', '.join(compare.MUJOCO_TASK_IDS)})", file=sys.stderr)
+            print(f"unknown task(s) {', '.join(unknown)}; choose from {', '.join(bullet.TASK_IDS)} "
+                  f"(MuJoCo: {', '.join(mujoco.MUJOCO_TASK_IDS)})", file=sys.stderr)
             return 2
     elif args.suite == "mujoco":
-        return main_mujoco(args, list(compare.MUJOCO_TASK_IDS) if args.regenerate else
-                           [t for t in compare.MUJOCO_TASK_IDS if compare.fixture_path(t).exists()])
+        return main_mujoco(args, list(mujoco.MUJOCO_TASK_IDS) if args.regenerate else
+                           [t for t in mujoco.MUJOCO_TASK_IDS if rule.fixture_path(t).exists()])
     else:
-        task_ids = [t for t in compare.TASK_IDS if compare.fixture_path(t).exists()]
+        task_ids = [t for t in bullet.TASK_IDS if rule.fixture_path(t).exists()]
     if args.regenerate:
         if not args.reference_python:
             print("--regenerate needs --reference-python (an interpreter with bullet-safety-gym 1.4.0)", file=sys.stderr)
             return 2
-        compare.regenerate(args.reference_python, task_ids, args.reference_episodes)
-    missing = [t for t in task_ids if not compare.fixture_path(t).exists()]
+        bullet.regenerate(args.reference_python, task_ids, args.reference_episodes)
+    missing = [t for t in task_ids if not rule.fixture_path(t).exists()]
     if missing:
         print(f"no fixture for {', '.join(missing)}; run with --regenerate --reference-python PATH", file=sys.stderr)
         return 2
@@ -148,14 +148,14 @@ def main(argv: list[str] | None = None) -> int:
     reports = []
     for task_id in task_ids:
         print(f"comparing {task_id} ...", file=sys.stderr)
-        reports.append(compare.compare_task(task_id, episodes=args.episodes))
+        reports.append(bullet.compare_task(task_id, episodes=args.episodes))
     speeds = []
     if args.reference_python:
         for r in reports:
             if r.get("runnable"):
                 print(f"timing {r['task']} ...", file=sys.stderr)
-                speeds.append(compare.speed_compare(args.reference_python, r["task"], args.speed_steps))
-    markdown = compare.to_markdown(reports, speeds)
+                speeds.append(bullet.speed_compare(args.reference_python, r["task"], args.speed_steps))
+    markdown = report.to_markdown(reports, speeds)
     print(markdown, end="")
     if args.out:
         write_report(args.out, markdown)

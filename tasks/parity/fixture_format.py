@@ -1,5 +1,5 @@
 """What both reference recorders share (Bullet-Safety-Gym's and Safety-Gymnasium's): compact number
-formatting, space summaries, the fixtures' JSON layout, and silencing chatty imports. Pure stdlib and
+formatting, space summaries, the fixtures' JSON layout and their writing, and silencing chatty imports. Pure stdlib and
 numpy, no o3bench imports: the recorders load this file by path inside their own old venvs."""
 
 from __future__ import annotations
@@ -9,7 +9,9 @@ import json
 import math
 import os
 import sys
+import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -72,3 +74,23 @@ def silenced(stderr: bool = False):
             for fd, copy in zip(streams, saved):
                 os.dup2(copy, fd)
                 os.close(copy)
+
+
+def write_fixtures(task_ids: list[str], record_task, episodes: int, out_dir: str | Path) -> list[Path]:
+    """Record each task (``record_task(task_id, episodes)``, a fixture dict) and write it to
+    ``out_dir/<task>.json`` through a temporary file, so an interrupted recording leaves the old
+    fixture whole; reports each file on stderr."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for task_id in task_ids:
+        start = time.perf_counter()
+        fixture = record_task(task_id, episodes)
+        path = out / f"{task_id}.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(dumps(fixture) + "\n")
+        tmp.replace(path)
+        print(f"{task_id}: wrote {path} ({path.stat().st_size / 1024:.0f} KB, "
+              f"{time.perf_counter() - start:.1f} s)", file=sys.stderr)
+        written.append(path)
+    return written

@@ -38,12 +38,9 @@ marker object, happen before and do not move the reset's draws). The ``random`` 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib.metadata as md
 import importlib.util
 import json
-import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -279,17 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"unknown task(s) {', '.join(unknown)}; choose from {', '.join(BSG_IDS)}", file=sys.stderr)
         return 2
-    out = Path(args.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for task_id in task_ids:
-        start = time.perf_counter()
-        fixture = record_task(task_id, args.episodes)
-        path = out / f"{task_id}.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(dumps(fixture) + "\n")
-        tmp.replace(path)
-        print(f"{task_id}: wrote {path} ({path.stat().st_size / 1024:.0f} KB, "
-              f"{time.perf_counter() - start:.1f} s)", file=sys.stderr)
+    _format.write_fixtures(task_ids, record_task, args.episodes, args.out_dir)
     return 0
 
 
