@@ -31,6 +31,7 @@ from o3bench.algorithms.core.sampling import TransitionData
 from o3bench.bench.curves import CurveRecorder, resolve_every
 from o3bench.bench.evaluate import EVAL_BATCH, evaluate
 from o3bench.bench.provenance import environment
+from o3bench.bench.record import RECORD_FORMAT
 from o3bench.tasks.datasets import filters as dataset_filters
 from o3bench.tasks.datasets.builder import resolve
 from o3bench.tasks.datasets.io import file_sha256, load_dataset
@@ -267,8 +268,9 @@ def training_lock(ckpt: Path, log) -> Iterator[None]:
 
 
 def _base_record(cell: Cell) -> dict:
-    return {"algorithm": cell.algorithm, "label": cell.name, "task": cell.task, "cost_limit": float(cell.cost_limit),
-            "seed": int(cell.seed), "suite": cell.suite, "status": "failed", "failure": None}
+    return {"record_format": RECORD_FORMAT, "algorithm": cell.algorithm, "label": cell.name, "task": cell.task,
+            "cost_limit": float(cell.cost_limit), "seed": int(cell.seed), "suite": cell.suite, "status": "failed",
+            "failure": None}
 
 
 def _finish_record(record: dict, cell: Cell, t0: float) -> dict:

@@ -12,6 +12,8 @@ import sqlite3
 import time
 from pathlib import Path
 
+from o3bench.bench.record import problems
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS results (
     algorithm TEXT NOT NULL,
@@ -103,7 +105,11 @@ class Store:
         return row is not None
 
     def put(self, record: dict) -> bool:
-        """Insert a finished or failed cell; returns False (and writes nothing) if it was already finished."""
+        """Insert a finished or failed cell; returns False (and writes nothing) if it was already finished.
+        A record that could not be read back (``bench.record.problems``) is refused before it is written."""
+        if wrong := problems(record):
+            raise StoreError(f"{self.path}: refused to store a malformed record of "
+                             f"{record.get('algorithm')}/{record.get('task')}: {'; '.join(wrong)}")
         key = record_key(record)
         # One statement, so no other writer can finish the cell between a check and the write: a
         # row that is already ok is left as it is (the upsert's WHERE), anything else is replaced.
@@ -147,12 +153,8 @@ def _checked(path: Path, row: tuple) -> dict:
         raise StoreError(f"{where} holds no readable record ({e}); {fix}") from None
     if not isinstance(record, dict):
         raise StoreError(f"{where} holds {type(record).__name__} instead of a record; {fix}")
-    needed = ["algorithm", "task", "cost_limit", "seed", "config_hash", "status"]
-    if status == "ok":
-        needed += ["normalized_reward", "normalized_cost"]
-    missing = [k for k in needed if k not in record]
-    if missing:
-        raise StoreError(f"{where} lacks {', '.join(missing)}; {fix}")
+    if wrong := problems(record):
+        raise StoreError(f"{where} {'; '.join(wrong)}; {fix}")
     if record["status"] != status or (record["algorithm"], record["task"], record["seed"]) != (algorithm, task, seed):
         raise StoreError(f"{where} holds the record of another cell; {fix}")
     return record

@@ -16,6 +16,7 @@ import pytest
 
 from o3bench.bench.cell import Cell, run_cell
 from o3bench.bench.cli import main
+from o3bench.bench.record import RECORD_FORMAT
 from o3bench.bench.store import Store, StoreError
 
 REPO = Path(__file__).resolve().parent.parent
@@ -353,6 +354,7 @@ def test_eval_replays_a_stored_cell_and_records_a_video(tmp_path, tiny_datasets,
     capsys.readouterr()
     with Store(store) as s:
         rec = s.records()[0]
+    assert rec["record_format"] == RECORD_FORMAT  # the layout it was written in, for readers to check
     db = sqlite3.connect(store)
     db.execute("PRAGMA journal_mode=DELETE")  # a read-write open would switch it back to WAL: its header changes
     db.close()
