@@ -197,6 +197,10 @@ def test_bad_input_is_one_line_exit_2_and_nothing_stored(tmp_path, tiny_datasets
     ("UPDATE results SET record = 'null'", "holds NoneType instead of a record"),
     ("UPDATE results SET record = json_remove(record, '$.normalized_reward')", "lacks normalized_reward"),
     ("UPDATE results SET record = '{not json'", "holds no readable record"),
+    ("UPDATE results SET record = json_set(record, '$.record_format', 99)",
+     "has record_format 99, which this o3bench (format 1) cannot read: upgrade o3bench"),
+    ("UPDATE results SET record = json_set(record, '$.normalized_cost', 'low')", "has normalized_cost 'low'"),
+    ("UPDATE results SET record = json_set(record, '$.seed', 1.5)", "has seed 1.5"),
 ])
 def test_a_damaged_row_is_refused_by_its_name(tmp_path, capsys, damage, needle):
     path = tmp_path / "o3bench.sqlite"
@@ -260,25 +264,6 @@ def test_a_store_write_that_fails_stops_the_grid_with_the_reason_and_keeps_the_r
     with Store(path) as store:  # once writable again, the rerun only evaluates
         assert run_grid([cell], store, tmp_path / "ck", log=lambda m: None)["trainings"] == 0
 
-
-@pytest.mark.parametrize("damage, needle", [
-    ("UPDATE results SET record = json_set(record, '$.record_format', 99)",
-     "has record_format 99, which this o3bench (format 1) cannot read: upgrade o3bench"),
-    ("UPDATE results SET record = json_set(record, '$.normalized_cost', 'low')", "has normalized_cost 'low'"),
-    ("UPDATE results SET record = json_set(record, '$.seed', 1.5)", "has seed 1.5"),
-])
-def test_a_record_of_an_unknown_format_or_with_wrong_types_is_refused(tmp_path, capsys, damage, needle):
-    path = tmp_path / "o3bench.sqlite"
-    with Store(path) as s:
-        s.put({"record_format": 1, "algorithm": "bc_all", "task": "BallRun", "cost_limit": 10.0, "seed": 1,
-               "config_hash": "h", "status": "ok", "normalized_reward": 0.3, "normalized_cost": 0.2})
-    with sqlite3.connect(path) as db:
-        db.execute(damage)
-    with Store(path) as s, pytest.raises(StoreError, match="bc_all/BallRun/k10/s1") as err:
-        s.records()
-    assert needle in str(err.value)
-    assert main(["leaderboard", "--store", str(path)]) == 2
-    assert needle in capsys.readouterr().err
 
 
 def test_a_record_without_a_format_is_read_as_format_0_and_a_malformed_one_is_never_written(tmp_path):
