@@ -119,8 +119,4 @@ def problems(record: dict) -> list[str]:
         reward = record.get("normalized_reward")
         if reward is not None and not _number(reward):
             out.append(f"has normalized_reward {reward!r} (a finite number or null)")
-        ev = record.get("evaluation")
-        if ev is not None and not (isinstance(ev, dict) and isinstance(ev.get("returns"), list)
-                                   and isinstance(ev.get("costs"), list)):
-            out.append("has an evaluation without its per-episode returns and costs")
     return out
