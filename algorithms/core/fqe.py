@@ -18,6 +18,7 @@ import torch
 
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
+from o3bench.algorithms.core.networks import seeded_init
 from o3bench.algorithms.core.sampling import Batch
 
 Policy = Callable[[torch.Tensor], torch.Tensor]  # raw (unnormalised) states -> actions, no gradient
@@ -42,8 +43,7 @@ class FittedQEvaluation:
 
     def reinitialise(self) -> None:
         """Fresh Q heads, target and optimiser (a cold start for a new policy), drawn from the generator."""
-        with torch.random.fork_rng():
-            torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
+        with seeded_init(self.generator):
             self.q = CriticEnsemble(self.obs_dim, self.act_dim, len(self.signals), self.hidden)
         self.q_target = frozen_copy(self.q)
         self.opt = torch.optim.Adam(self.q.parameters(), lr=self.lr)

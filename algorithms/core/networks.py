@@ -2,8 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch
 from torch import nn
+
+
+@contextmanager
+def seeded_init(generator: torch.Generator) -> Iterator[None]:
+    """Networks built inside draw their initial weights from a seed taken from ``generator``, under a
+    forked global RNG: a model's generator alone decides its weights, and the global RNG is left as
+    it was."""
+    with torch.random.fork_rng():
+        torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=generator)))
+        yield
 
 
 def mlp(in_dim: int, out_dim: int, hidden: int = 256, layers: int = 2, activation=nn.ReLU) -> nn.Sequential:

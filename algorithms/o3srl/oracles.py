@@ -16,7 +16,7 @@ import torch.nn.functional as F
 
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
-from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp, seeded_init
 from o3bench.algorithms.core.sampling import Batch
 
 TWIN_RULES = ("min", "mean", "max")
@@ -72,8 +72,7 @@ class Oracle:
 
     def reinitialise(self) -> None:
         """Fresh networks and optimisers (used when O3SRL's warm start is switched off)."""
-        with torch.random.fork_rng():
-            torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
+        with seeded_init(self.generator):
             self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
             twins = [TwinQ(self.obs_dim, self.act_dim, self.hidden) for _ in self.critic_names]
             self._build()

@@ -37,7 +37,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp, seeded_init
 from o3bench.algorithms.o3srl.oracles import GaussianActor, IQLOracle, Oracle, independent_normal
 from o3bench.algorithms.core.sampling import Batch
 from o3bench.algorithms.o3srl.torchrl_oracle import REWARD_KEY, QHead, torchrl_batch
@@ -99,8 +99,7 @@ class TorchRLIQLOracle(Oracle):
         native oracle's order (actor MLP, Q1, Q2, then V), so the same generator state gives the same
         initial weights as ``IQLOracle(iql_actor="gaussian")``."""
         TensorDictModule = self._TensorDictModule
-        with torch.random.fork_rng():
-            torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
+        with seeded_init(self.generator):
             self.actor = GaussianActor(DeterministicActor(self.obs_dim, self.act_dim, self.hidden).net, self.act_dim)
             twin = TwinQ(self.obs_dim, self.act_dim, self.hidden)
             self.value_net = mlp(self.obs_dim, 1, self.hidden)

@@ -36,7 +36,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from o3bench.algorithms.core.networks import DeterministicActor, TwinQ
+from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, seeded_init
 from o3bench.algorithms.o3srl.oracles import Oracle, TD3BCOracle
 from o3bench.algorithms.core.sampling import Batch
 
@@ -107,8 +107,7 @@ class TorchRLTD3BCOracle(Oracle):
         native oracle's order (actor, then Q1 and Q2), so the same generator state gives the same
         initial weights as ``TD3BCOracle``."""
         TensorDictModule = self._TensorDictModule
-        with torch.random.fork_rng():
-            torch.manual_seed(int(torch.randint(2**31 - 1, (), generator=self.generator)))
+        with seeded_init(self.generator):
             self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
             twin = TwinQ(self.obs_dim, self.act_dim, self.hidden)
         actor = TensorDictModule(self.actor, in_keys=["observation"], out_keys=["action"])
