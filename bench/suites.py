@@ -33,6 +33,9 @@ class Suite:
     cost_limits: list[float]
     seeds: list[int]
     episodes: int = 20
+    # Evaluation episodes stepped together (``o3bench run --eval-batch`` overrides it); 1 is the
+    # sequential evaluator. A batch pays off where an action is dear (FISOR's denoising, CAPS's heads).
+    eval_batch: int = 1
     dataset: str | dict[str, str] = "quick"  # one source for all tasks, or {task: source}
     dataset_seed: int = 0
     dataset_filters: dict = field(default_factory=dict)  # DSRL post-processing, e.g. {density = 0.5}
@@ -140,7 +143,7 @@ def check_types(raw: dict, path: Path) -> None:
         fail(problem)
     if any(not math.isfinite(k) or k < 0 for k in raw["cost_limits"]):
         fail(f"cost_limits must be finite and >= 0, got {raw['cost_limits']}")
-    for key, minimum, maximum in (("episodes", 1, MAX_EPISODES), ("checkpoint_every", 1, None),
+    for key, minimum, maximum in (("episodes", 1, MAX_EPISODES), ("eval_batch", 1, None), ("checkpoint_every", 1, None),
                                   ("metrics_every", 0, None), ("dataset_seed", 0, 2**32 - 1)):
         if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < minimum
                            or (maximum is not None and raw[key] > maximum)):

@@ -17,6 +17,12 @@ from o3bench.bench.store import Store
 QUICK_STORE = Path(__file__).resolve().parents[1] / "docs" / "results" / "quick.sqlite"
 
 
+def _quick_steps(algorithm: str) -> int:
+    from o3bench.bench import suites
+
+    return int(suites.load("quick").algorithm_config[algorithm]["total_steps"])
+
+
 @pytest.fixture
 def store_copy(tmp_path) -> Path:
     path = tmp_path / "runs" / "o3bench.sqlite"
@@ -52,8 +58,9 @@ def test_dry_run_lists_only_missing_cells_with_stored_rates_and_changes_nothing(
     assert list(cells) == ["fisor/BallCircle/k10/s40"]  # seeds 10, 20, 30 are stored
     rate, per_episode = _stored_rates(store_copy, "fisor", "BallCircle")
     row = cells["fisor/BallCircle/k10/s40"]
-    assert row[1] == "100"
-    assert float(row[3]) == pytest.approx(100 / rate + 20 * per_episode, abs=0.6)
+    steps = _quick_steps("fisor")
+    assert row[1] == str(steps)
+    assert float(row[3]) == pytest.approx(steps / rate + 20 * per_episode, abs=0.6)
     assert "store (3 records)" in out
     assert _digest(store_copy) == before
     assert not (store_copy.parent / "checkpoints").exists()
@@ -66,14 +73,14 @@ def test_dry_run_counts_only_the_steps_a_partial_checkpoint_still_needs(store_co
     ckpt.parent.mkdir()
     torch.save({"format": 2, "step": 500, "final": False}, ckpt)
     assert cli.main(["run", "--dry-run", "--no-probe", "--store", str(store_copy), *args]) == 0
-    assert _lines(capsys.readouterr().out)["bc_all/BallRun/k10/s40"][1] == "1500"
+    assert _lines(capsys.readouterr().out)["bc_all/BallRun/k10/s40"][1] == str(_quick_steps("bc_all") - 500)
 
 
 def test_dry_run_counts_a_shared_training_once(store_copy, capsys):
     assert cli.main(["run", "--dry-run", "--no-probe", "--store", str(store_copy), "--algorithms", "caps",
                      "--tasks", "BallRun", "--seeds", "40", "--cost-limits", "10,20"]) == 0
     cells = _lines(capsys.readouterr().out)
-    assert cells["caps/BallRun/k10/s40"][1] == "100"
+    assert cells["caps/BallRun/k10/s40"][1] == str(_quick_steps("caps"))
     assert cells["caps/BallRun/k20/s40"][1:3] == ["eval", "only"]
 
 

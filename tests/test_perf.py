@@ -69,3 +69,54 @@ def test_perf_refuses_bad_arguments(capsys):
     assert "OBSxACT" in capsys.readouterr().err
     assert cli.main(["perf", "--sections", "updates,gpu"]) == 2
     assert "gpu" in capsys.readouterr().err
+
+
+def test_stacked_seeds_train_as_the_separate_learners_would(monkeypatch):
+    """StackedTD3BC (bench.perf.peers, the stacked side of `o3bench perf --sections peers`) is n
+    TD3+BC learners: from the same weights, on the same batches, each seed's slice follows the
+    single-critic oracle's trajectory (target noise off on both sides, so the draws cannot differ)."""
+    from o3bench.bench.perf import peers
+
+    monkeypatch.setitem(peers.TD3BC, "policy_noise", 0.0)
+    n = 3
+    stacked = peers.StackedTD3BC(n, 8, 2, seed=5)
+    singles = [TD3BCOracle(8, 2, ["reward"], torch.Generator().manual_seed(i), time_limits="terminal",
+                           policy_noise=0.0) for i in range(n)]
+    with torch.no_grad():
+        for i, o in enumerate(singles):
+            linears = [m for m in o.actor.net if isinstance(m, torch.nn.Linear)]
+            for layer, lin in zip(stacked.actor.layers, linears):
+                layer.weight[i].copy_(lin.weight.T)
+                layer.bias[i, 0].copy_(lin.bias)
+            for h in range(2):
+                for layer, src in zip(stacked.critics.linear_layers(), o.critics.linear_layers()):
+                    layer.weight[2 * i + h].copy_(src.weight[h])
+                    layer.bias[2 * i + h].copy_(src.bias[h])
+        stacked.actor_target.load_state_dict(stacked.actor.state_dict())
+        stacked.critic_targets.load_state_dict(stacked.critics.state_dict())
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):  # two actor updates (policy delay 2) and their target updates
+        batches = [_batch(gen) for _ in range(n)]
+        out = stacked.update(batches)
+        losses = [o.update(b, {"reward": b.rewards}, {"reward": 1.0}) for o, b in zip(singles, batches)]
+        assert abs(float(out["critic_loss"]) - sum(float(x["critic_loss"]) for x in losses)) < 1e-4
+    x = torch.randn(5, 8, generator=gen)
+    for i, o in enumerate(singles):
+        assert torch.allclose(stacked.actor(x.expand(n, -1, -1))[i], o.actor(x), atol=1e-5)
+        assert torch.allclose(stacked.actor_target(x.expand(n, -1, -1))[i], o.actor_target(x), atol=1e-5)
+    q = stacked._q(stacked.critics, x.expand(n, -1, -1), torch.zeros(n, 5, 2))
+    for i, o in enumerate(singles):
+        assert torch.allclose(q[i], o.critics(x, torch.zeros(5, 2)), atol=1e-5)
+
+
+def test_perf_peers_section_reports_td3bc_and_stacked_ratios(tmp_path, monkeypatch):
+    monkeypatch.delenv("D3RLPY_SITE", raising=False)
+    out = tmp_path / "perf.json"
+    assert cli.main(["perf", "--sections", "peers", "--blocks", "1", "--block-seconds", "0.01",
+                     "--json", str(out)]) == 0
+    peers = json.loads(out.read_text())["peers"]
+    cpu = {n: r["steps_per_cpu_s"] for n, r in peers["rates"].items()}
+    assert peers["ratios"]["td3bc / reference_td3bc"] == cpu["td3bc"] / cpu["reference_td3bc"]
+    assert peers["ratios"]["stacked_td3bc_x3 / separate_td3bc_x3"] == cpu["stacked_td3bc_x3"] / cpu["separate_td3bc_x3"]
+    if peers["d3rlpy"] is None:  # the venv has no d3rlpy: the section says so instead of a ratio
+        assert "d3rlpy" in peers["d3rlpy_missing"] and "td3bc / d3rlpy_td3bc" not in peers["ratios"]

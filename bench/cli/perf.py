@@ -20,12 +20,13 @@ def cmd_perf(args) -> int:
     except ValueError:
         raise UsageError(f"--shape {args.shape!r}: expected OBSxACT, e.g. 8x2 (BallCircle) or 34x8") from None
     sections = tuple(split_list(args.sections))
-    unknown = sorted(set(sections) - {"updates", "env", "data", "gemm"})
+    unknown = sorted(set(sections) - {"updates", "peers", "env", "data", "gemm"})
     if unknown:
-        raise UsageError(f"--sections: unknown section {unknown[0]!r}; choose from updates, env, data, gemm")
+        raise UsageError(f"--sections: unknown section {unknown[0]!r}; choose from updates, peers, env, data, gemm")
     if args.blocks < 1 or not args.block_seconds > 0 or min(obs_dim, act_dim) < 1:
         raise UsageError("--blocks, --block-seconds and the --shape sizes must be positive")
-    result = perf.run(names, (obs_dim, act_dim), args.blocks, args.block_seconds, sections, args.task)
+    result = perf.run(names, (obs_dim, act_dim), args.blocks, args.block_seconds, sections, args.task,
+                      args.d3rlpy_site)
     print(perf.render(result), end="")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
@@ -40,8 +41,12 @@ def add_parser(sub) -> None:
                     "BallCircle's)")
     pf.add_argument("--blocks", type=int, default=5, help="alternating rounds over the entries (default 5)")
     pf.add_argument("--block-seconds", type=float, default=0.5, help="about how long each entry runs per round")
-    pf.add_argument("--sections", default="updates,env,data,gemm",
-                    help="which of updates, env, data, gemm (one critic-ensemble layer in float32 and bf16) to measure")
+    pf.add_argument("--sections", default="updates,peers,env,data,gemm",
+                    help="which of updates, peers (TD3+BC against d3rlpy's, 3 seeds stacked against 3 separate), "
+                    "env, data, gemm (one critic-ensemble layer in float32 and bf16) to measure")
+    pf.add_argument("--d3rlpy-site", metavar="DIR", help="a folder holding d3rlpy (it pins an older gymnasium, so it "
+                    "lives apart from the venv; default $D3RLPY_SITE, else an installed d3rlpy, else the peers section "
+                    "says it is missing): bench/perf/peers.py")
     pf.add_argument("--task", default="BallCircle", help="the task of the env and data sections")
     pf.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     pf.set_defaults(func=cmd_perf)

@@ -106,13 +106,16 @@ def cmd_run(args) -> int:
     from o3bench.bench.store import Store, record_key
     from o3bench.leaderboard.table import render_markdown
 
-    if args.eval_batch < 1:
+    from o3bench.bench import suites
+
+    if args.eval_batch is not None and args.eval_batch < 1:
         raise UsageError(f"--eval-batch must be >= 1, got {args.eval_batch}")
     workers = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
     if workers < 1:
         raise UsageError(f"--workers must be >= 1, got {workers}")
     ray_options = _ray_options(args, workers)
     cells = build_cells(args)
+    eval_batch = args.eval_batch if args.eval_batch is not None else suites.load(args.suite).eval_batch
     try:
         device = resolve_device(args.device, {c.algorithm for c in cells})  # refused before anything runs
     except DeviceUnavailable as e:
@@ -131,11 +134,11 @@ def cmd_run(args) -> int:
             from o3bench.bench.ray_backend import RayPool, put_datasets
 
             make_pool = lambda: RayPool(ray, ray_options, ckpt_dir, put_datasets(ray, todo),  # noqa: E731
-                                        args.eval_batch, device)
+                                        eval_batch, device)
         where = (f"Ray ({ray_options.cpus:g} CPU, {ray_options.gpus:g} GPU per task)" if ray_options
                  else f"{workers} worker(s)")
         print(f"o3bench run: {len(cells)} cells, store {store_path}, {where}", file=sys.stderr)
-        summary = run_grid(cells, store, ckpt_dir, workers=workers, eval_batch=args.eval_batch, device=device,
+        summary = run_grid(cells, store, ckpt_dir, workers=workers, eval_batch=eval_batch, device=device,
                            make_pool=make_pool)
         # A cell trained earlier under another name (same algorithm and options) is shown under this
         # suite's name for it: the table names what the suite asked for.
@@ -213,8 +216,8 @@ def add_parser(sub) -> None:
     r.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
                    help="where the networks train and act: cpu (default, the tested path), cuda (refused where "
                    "there is no CUDA device or an algorithm of the run is CPU-only), auto (cuda where it can, else cpu)")
-    r.add_argument("--eval-batch", type=int, default=EVAL_BATCH, metavar="N",
-                   help=f"evaluation episodes stepped together, one batched policy call per step (default "
-                   f"{EVAL_BATCH}: one episode at a time); seeds and lengths do not depend on it, returns can differ in "
-                   "float32 rounding that contacts amplify (docs/cli.md)")
+    r.add_argument("--eval-batch", type=int, metavar="N",
+                   help=f"evaluation episodes stepped together, one batched policy call per step (default: the "
+                   f"suite's eval_batch, else {EVAL_BATCH}, one episode at a time); seeds and lengths do not depend "
+                   "on it, returns can differ in float32 rounding that contacts amplify (docs/cli.md)")
     r.set_defaults(func=cmd_run)

@@ -4,7 +4,7 @@ rollout rate, side by side in one run; and the float32 and bfloat16 cost of one 
 layer, the ceiling of updates bound by their matrix products.
 
     o3bench perf [--algorithms o3srl,bc_all] [--shape 8x2] [--blocks 5] [--block-seconds 0.5]
-                 [--sections updates,env,data,gemm] [--json FILE]
+                 [--sections updates,peers,env,data,gemm] [--d3rlpy-site DIR] [--json FILE]
 
 Updates run in alternating blocks (each entry in turn, about ``--block-seconds`` each, ``--blocks``
 rounds), so load from other processes hits every entry alike; a rate is the entry's steps over its
@@ -193,6 +193,36 @@ def measure_updates(names: list[str], obs_dim: int = 8, act_dim: int = 2, episod
             "ratios": ratios, "blocks": blocks, "block_seconds": block_seconds}
 
 
+def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_seconds: float = 0.5,
+                  d3rlpy_site: str | None = None, seeds: int = 3) -> dict:
+    """o3bench's single-critic TD3+BC against d3rlpy's TD3PlusBC (where it imports) and against the
+    plain loop; ``seeds`` seeds stacked against as many separate learners (``bench.perf.peers``)."""
+    from o3bench.bench.perf import peers
+
+    torch.set_num_threads(1)
+    data = common.random_data(20_000, obs_dim, act_dim, 200, cost_rate=0.02)
+    entries = [Entry("td3bc", peers.td3bc_step(obs_dim, act_dim), BATCH),
+               Entry("reference_td3bc", _reference_entry(("reward",), obs_dim, act_dim), BATCH)]
+    d3rlpy = peers.load_d3rlpy(d3rlpy_site)
+    if d3rlpy is not None:
+        entries.append(Entry("d3rlpy_td3bc", peers.d3rlpy_step(d3rlpy, obs_dim, act_dim), BATCH))
+    many = peers.SeedBatches(data, seeds)
+    entries += [Entry(f"separate_td3bc_x{seeds}", peers.separate_steps(obs_dim, act_dim, seeds), BATCH, many),
+                Entry(f"stacked_td3bc_x{seeds}", peers.stacked_step(obs_dim, act_dim, seeds), BATCH, many)]
+    time_blocks(entries, data, blocks, block_seconds)
+    rates = {e.name: e.rate() for e in entries}
+    per_cpu = {n: r["steps_per_cpu_s"] for n, r in rates.items()}
+    ratios = {"td3bc / reference_td3bc": per_cpu["td3bc"] / per_cpu["reference_td3bc"],
+              f"stacked_td3bc_x{seeds} / separate_td3bc_x{seeds}":
+                  per_cpu[f"stacked_td3bc_x{seeds}"] / per_cpu[f"separate_td3bc_x{seeds}"]}
+    if d3rlpy is not None:
+        ratios["td3bc / d3rlpy_td3bc"] = per_cpu["td3bc"] / per_cpu["d3rlpy_td3bc"]
+    return {"shape": {"obs_dim": obs_dim, "act_dim": act_dim}, "rates": rates, "ratios": ratios, "seeds": seeds,
+            "d3rlpy": getattr(d3rlpy, "__version__", None),
+            "d3rlpy_missing": None if d3rlpy is not None else
+            "d3rlpy not importable: install it in a folder of its own and pass --d3rlpy-site DIR (bench/perf/peers.py)"}
+
+
 # ---------------------------------------------------------------- the matrix products
 def measure_gemm(heads: int = 4, batch: int = 256, width: int = 256, repeats: int = 200) -> dict:
     """One hidden layer of a critic ensemble (heads x batch x width x width) as one float32
@@ -219,9 +249,12 @@ def measure_gemm(heads: int = 4, batch: int = 256, width: int = 256, repeats: in
 
 
 # ---------------------------------------------------------------- environments and datasets
-def measure_env(task: str = "BallCircle", steps: int = 4000, episodes: int = 10, seed: int = 0) -> dict:
-    """Raw ``env.step`` with random actions (resets included) against the evaluator with a policy
-    that returns random actions too: the difference is what the evaluation path adds."""
+def measure_env(task: str = "BallCircle", episodes: int = 20, repeats: int = 3, seed: int = 0) -> dict:
+    """The evaluator (``bench.evaluate.evaluate``: env construction, seeded resets, clipping, the
+    per-episode sums) against raw ``env.step`` over the same number of steps, in alternating rounds.
+    Both step with actions drawn before the clock (the evaluator's policy returns the next of them),
+    so the ratio is what the evaluation path adds to the environment, not what a policy costs;
+    ``episodes`` defaults to a cell's 20."""
     from o3bench import tasks
     from o3bench.algorithms.base import Algorithm
     from o3bench.bench.evaluate import evaluate
@@ -229,25 +262,38 @@ def measure_env(task: str = "BallCircle", steps: int = 4000, episodes: int = 10,
     from o3bench.bench.perf.evaluation import raw_env_steps
 
     spec = tasks.get(task)
-    raw_s, raw_cpu = raw_env_steps(spec.id, steps, seed)
     env = tasks.make(spec.id)
-    rng = np.random.default_rng(seed)
     low, high = env.action_space.low, env.action_space.high
     env.close()
+    steps = episodes * spec.episode_len  # an upper bound: episodes that end early leave actions unused
+    actions = np.random.default_rng(seed).uniform(low, high, size=(steps, len(low))).astype(np.float32)
 
-    class RandomPolicy(Algorithm):
+    class ReplayPolicy(Algorithm):
         name = "random"
+        served = 0
 
         def act(self, obs, budget=None):
-            return rng.uniform(low, high).astype(np.float32)
+            self.served += 1
+            return actions[(self.served - 1) % steps]
 
-    policy = RandomPolicy(None, TaskContext(spec.id, 0, 0, spec.episode_len, COST_LIMIT), seed)
-    c0, t0 = time.process_time(), time.perf_counter()
-    result = evaluate(policy, spec.id, COST_LIMIT, episodes, seed)
-    eval_s, eval_cpu = time.perf_counter() - t0, time.process_time() - c0
-    n = int(sum(result["lengths"]))
-    out = {"task": spec.id, "raw_steps_per_s": steps / raw_s, "raw_steps_per_cpu_s": steps / raw_cpu,
-           "eval_steps_per_s": n / eval_s, "eval_steps_per_cpu_s": n / eval_cpu, "eval_episodes": episodes}
+    clock = {"raw": [0.0, 0.0, 0], "eval": [0.0, 0.0, 0]}
+    for r in range(repeats):
+        for path in (("eval", "raw") if r % 2 else ("raw", "eval")):
+            if path == "eval":
+                policy = ReplayPolicy(None, TaskContext(spec.id, 0, 0, spec.episode_len, COST_LIMIT), seed)
+                c0, t0 = time.process_time(), time.perf_counter()
+                n = int(sum(evaluate(policy, spec.id, COST_LIMIT, episodes, seed)["lengths"]))
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            else:
+                n = steps
+                wall, cpu = raw_env_steps(spec.id, steps, seed)
+            clock[path][0] += wall
+            clock[path][1] += cpu
+            clock[path][2] += n
+    (rw, rc, rn), (ew, ec, en) = clock["raw"], clock["eval"]
+    out = {"task": spec.id, "raw_steps_per_s": rn / rw, "raw_steps_per_cpu_s": rn / rc,
+           "eval_steps_per_s": en / ew, "eval_steps_per_cpu_s": en / ec, "eval_episodes": episodes,
+           "repeats": repeats}
     out["eval_to_raw"] = out["eval_steps_per_cpu_s"] / out["raw_steps_per_cpu_s"]
     return out
 
@@ -274,12 +320,15 @@ def measure_dataset(task: str = "BallCircle", episodes: int = 6, seed: int = 0) 
 
 
 def run(names: list[str] | None = None, shape: tuple[int, int] = (8, 2), blocks: int = 5, block_seconds: float = 0.5,
-        sections: tuple[str, ...] = ("updates", "env", "data", "gemm"), task: str = "BallCircle") -> dict:
+        sections: tuple[str, ...] = ("updates", "env", "data", "gemm"), task: str = "BallCircle",
+        d3rlpy_site: str | None = None) -> dict:
     """Every section asked for, with the machine line; what ``o3bench perf`` prints and ``--json`` writes."""
     out: dict = {"machine": common.machine(), "torch_threads": 1}
     if "updates" in sections:
         out["updates"] = measure_updates(names or algorithms.names(), shape[0], shape[1], blocks=blocks,
                                          block_seconds=block_seconds)
+    if "peers" in sections:
+        out["peers"] = measure_peers(shape[0], shape[1], blocks, block_seconds, d3rlpy_site)
     if "env" in sections:
         out["env"] = measure_env(task)
     if "data" in sections:
@@ -304,6 +353,16 @@ def render(result: dict) -> str:
                 word = "same update as" if ratio["same_update"] else "cost of one step against"
                 how = f"{ratio['ratio']:6.2f}x  ({word} {ratio['against']})"
             lines.append(f"  {name:24s} {r['batch_size']:5d} {r['steps_per_s']:9.1f} {r['steps_per_cpu_s']:9.1f}  {how}")
+    if "peers" in result:
+        p = result["peers"]
+        lines.append(f"TD3+BC against d3rlpy and stacked seeds, obs {p['shape']['obs_dim']} act {p['shape']['act_dim']} "
+                     f"(a step of an _x{p['seeds']} entry steps {p['seeds']} seeds):")
+        for name, r in p["rates"].items():
+            lines.append(f"  {name:24s} {r['batch_size']:5d} {r['steps_per_s']:9.1f} {r['steps_per_cpu_s']:9.1f}")
+        for what, ratio in p["ratios"].items():
+            lines.append(f"  {what}: {ratio:.2f}x (per CPU-s)")
+        if p["d3rlpy_missing"]:
+            lines.append(f"  {p['d3rlpy_missing']}")
     if "env" in result:
         e = result["env"]
         lines.append(f"environment {e['task']}: raw env.step {e['raw_steps_per_cpu_s']:,.0f} steps/CPU-s, evaluation "
