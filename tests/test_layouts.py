@@ -193,9 +193,12 @@ def test_format_all_writes_every_format_of_every_layout_from_the_quick_store(tmp
     out = tmp_path / "all"
     assert main(["leaderboard", "--store", str(store), "--format", "all", "--out", str(out), "--published"]) == 0
     expected = {f"leaderboard-{lay}.{EXTENSIONS[f]}" for lay in layouts.LAYOUTS for f in FORMATS if f != "html"}
-    assert {p.name for p in out.iterdir()} == expected | {"leaderboard.html"}
     with Store(store) as s:
         records = s.records(status=None)
+    # every (task, algorithm) whose records carry learning curves gets its figure
+    curves = {f"curves-{r['task']}-{r['algorithm']}.png" for r in records if r.get("curves")}
+    assert len(curves) == 20
+    assert {p.name for p in out.iterdir()} == expected | {"leaderboard.html"} | curves
     for lay in layouts.LAYOUTS:
         for f in ("md", "csv", "latex", "json"):
             assert (out / f"leaderboard-{lay}.{EXTENSIONS[f]}").read_text() == render(records, f, lay, published=True)
