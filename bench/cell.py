@@ -29,6 +29,7 @@ from o3bench import tasks
 from o3bench.algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
 from o3bench.algorithms.core.sampling import TransitionData
 from o3bench.bench.curves import CurveRecorder, resolve_every
+from o3bench.bench.devices import training_precision
 from o3bench.bench.evaluate import EVAL_BATCH, evaluate
 from o3bench.bench.provenance import environment
 from o3bench.bench.record import RECORD_FORMAT
@@ -60,10 +61,14 @@ class Cell:
     # Learning-curve interval in gradient steps; 0: about 100 points per training (bench.curves).
     # Like checkpoint_every it changes no number, so it is no part of the key.
     metrics_every: int = 0
+    # The gradient steps' arithmetic (bench.devices.training_precision): bf16 changes the numbers, so
+    # a bf16 cell is a cell of its own (its setup names it; float32 cells keep the key they had).
+    precision: str = "float32"
 
     @property
     def name(self) -> str:
-        return self.variant or self.algorithm
+        base = self.variant or self.algorithm
+        return base if self.precision == "float32" else f"{base}@{self.precision}"
 
     def resolved_config(self):
         return make_config(algorithms.get(self.algorithm).Config, self.config)
@@ -76,8 +81,11 @@ class Cell:
 
     def setup(self) -> dict:
         """Everything besides the algorithm's options that changes a cell's numbers."""
-        return {"dataset": self.dataset, "dataset_seed": self.dataset_seed,
-                "dataset_filters": dict(sorted(self.dataset_filters.items())), "episodes": self.episodes}
+        setup = {"dataset": self.dataset, "dataset_seed": self.dataset_seed,
+                 "dataset_filters": dict(sorted(self.dataset_filters.items())), "episodes": self.episodes}
+        if self.precision != "float32":
+            setup["precision"] = self.precision
+        return setup
 
     @property
     def config_hash(self) -> str:
@@ -322,12 +330,16 @@ def _curve_recorder(state: dict | None, cell: Cell, total_steps: int) -> CurveRe
 
 
 def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, step: int, curves: CurveRecorder,
-           show_progress: bool, parent_pid: int | None) -> int:
-    """Gradient steps from ``step`` to ``cfg.total_steps``, checkpointing on the way; returns the step reached."""
+           show_progress: bool, parent_pid: int | None, device: str = "cpu") -> int:
+    """Gradient steps from ``step`` to ``cfg.total_steps`` in the cell's precision (evaluation stays
+    float32), checkpointing on the way; returns the step reached."""
     with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
               leave=False, dynamic_ncols=True) as bar:
         while step < cfg.total_steps:
-            metrics = algo.update(data.sample(cfg.batch_size, sampler))
+            # A context per step: autocast caches its bfloat16 copies of the weights until the context
+            # ends, so one context around the loop would keep serving the first step's weights.
+            with training_precision(cell.precision, device):
+                metrics = algo.update(data.sample(cfg.batch_size, sampler))
             step += 1
             curves.add(step, metrics)
             if step % 100 == 0:
@@ -424,7 +436,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
                 resumed_from = step
                 curves = _curve_recorder(state, cell, cfg.total_steps)
                 t_train = time.time()
-                step = _train(algo, data, sampler, cfg, cell, ckpt, step, curves, show_progress, parent_pid)
+                step = _train(algo, data, sampler, cfg, cell, ckpt, step, curves, show_progress, parent_pid, device)
                 train_seconds = time.time() - t_train
                 if resumed_from < cfg.total_steps:
                     _save_checkpoint(ckpt, algo, sampler, step, final=True, curves=curves)

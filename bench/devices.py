@@ -43,3 +43,25 @@ def resolve_device(requested: str, algorithm_names: Iterable[str]) -> str:
         raise DeviceUnavailable(f"--device cuda: {', '.join(cpu_only)} run(s) on the CPU only so far "
                                 f"(Algorithm.devices); use --device cpu or auto")
     return "cuda"
+
+
+# ---------------------------------------------------------------- numeric precision of training
+PRECISIONS = ("float32", "bf16")
+
+
+def check_precision(precision: str) -> None:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision {precision!r} is not one of {', '.join(PRECISIONS)}")
+
+
+def training_precision(precision: str, device: str = "cpu"):
+    """The context the gradient steps run in: float32 (nothing), or bf16 autocast on the device
+    (matrix products in bfloat16 with float32 accumulation where the kernels allow; the weights,
+    optimiser states and losses stay float32). A CPU with AMX or AVX512-BF16 runs these products
+    several times faster than float32 (docs/performance.md, "bf16"); without them bf16 is slower."""
+    import contextlib
+
+    check_precision(precision)
+    if precision == "float32":
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)

@@ -12,6 +12,7 @@ from o3bench import algorithms as algorithm_registry
 from o3bench import tasks as task_registry
 from o3bench.bench import suites
 from o3bench.bench.cell import Cell
+from o3bench.bench.devices import PRECISIONS
 
 
 class GridError(ValueError):
@@ -22,7 +23,7 @@ class GridError(ValueError):
 def build_cells(suite: str, tasks: list[str] | None = None, algorithms: list[str] | None = None,
                 cost_limits: list[float] | None = None, seeds: list[int] | None = None, steps: int | None = None,
                 episodes: int | None = None, dataset: str | dict[str, str] | None = None,
-                overrides: dict[str, dict] | None = None) -> list[Cell]:
+                overrides: dict[str, dict] | None = None, precision: str | None = None) -> list[Cell]:
     """The cells of ``suite`` (a name or a TOML path), each option given replacing the suite's:
     ``dataset`` a source for every task or one per task id; ``overrides`` algorithm options by
     algorithm or variant name (``"*"``: every algorithm). Every check runs now, before anything is
@@ -33,6 +34,9 @@ def build_cells(suite: str, tasks: list[str] | None = None, algorithms: list[str
     limits = cost_limits or suite.cost_limits
     seeds = seeds or suite.seeds
     episodes = episodes if episodes is not None else suite.episodes
+    precision = precision or suite.precision
+    if precision not in PRECISIONS:
+        raise GridError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
     for t in task_ids:
         spec = task_registry.get(t)  # unknown ids raise with a suggestion
         if not spec.runnable:
@@ -75,7 +79,7 @@ def build_cells(suite: str, tasks: list[str] | None = None, algorithms: list[str
                     data = source.get(tid, "quick") if isinstance(source, dict) else source
                     cells.append(Cell(algo, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
                                       suite.name, suite.checkpoint_every, variant, dict(suite.dataset_filters),
-                                      metrics_every=suite.metrics_every))
+                                      metrics_every=suite.metrics_every, precision=precision))
     for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
         try:
             c.resolved_config()  # bad options fail now, before anything runs

@@ -36,6 +36,9 @@ class Suite:
     # Evaluation episodes stepped together (``o3bench run --eval-batch`` overrides it); 1 is the
     # sequential evaluator. A batch pays off where an action is dear (FISOR's denoising, CAPS's heads).
     eval_batch: int = 1
+    # The gradient steps' arithmetic: float32, or bf16 autocast (bench.devices.training_precision);
+    # `o3bench run --precision` overrides it.
+    precision: str = "float32"
     dataset: str | dict[str, str] = "quick"  # one source for all tasks, or {task: source}
     dataset_seed: int = 0
     dataset_filters: dict = field(default_factory=dict)  # DSRL post-processing, e.g. {density = 0.5}
@@ -152,6 +155,10 @@ def check_types(raw: dict, path: Path) -> None:
     for key in ("description", "name"):
         if key in raw and not isinstance(raw[key], str):
             fail(f"{key} must be a string, got {raw[key]!r}")
+    from o3bench.bench.devices import PRECISIONS
+
+    if "precision" in raw and raw["precision"] not in PRECISIONS:
+        fail(f"precision must be one of {', '.join(PRECISIONS)}, got {raw['precision']!r}")
     for key in ("dataset_filters", "algorithm_config", "variants"):
         if key in raw and not isinstance(raw[key], dict):
             fail(f"{key} must be a table, got {raw[key]!r}")

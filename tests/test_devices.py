@@ -103,3 +103,75 @@ def test_bc_moved_to_the_cpu_acts_as_before():
     assert algo.to("cpu") is algo and algo.device == torch.device("cpu")
     np.testing.assert_array_equal(algo.act_batch(obs, [None] * 5), before)
     assert data.to("cpu") is data
+
+
+# ---------------------------------------------------------------- precision
+def test_a_bf16_cell_is_a_cell_of_its_own_and_float32_keeps_its_key():
+    f32 = Cell("o3srl", "BallRun", 10.0, 1, {"total_steps": 30})
+    bf16 = Cell("o3srl", "BallRun", 10.0, 1, {"total_steps": 30}, precision="bf16")
+    assert "precision" not in f32.setup() and bf16.setup()["precision"] == "bf16"
+    assert f32.key != bf16.key and f32.checkpoint_name() != bf16.checkpoint_name()
+    assert (f32.name, bf16.name) == ("o3srl", "o3srl@bf16")
+
+
+def test_bf16_trains_in_bfloat16_and_keeps_float32_weights(tmp_path, tiny_datasets):
+    """The gradient steps run under bf16 autocast (their losses are not float32's), the training
+    learns as the float32 one does (the last window's loss close to float32's: autocast's copies of
+    the weights are renewed every step), the trained weights stay float32, and the record's setup
+    names the precision."""
+    cells = {p: Cell("bc_all", "BallRun", 10.0, 1, {"total_steps": 300, "hidden": 32}, episodes=2,
+                     dataset=tiny_datasets["BallRun"], precision=p) for p in ("float32", "bf16")}
+    records = {p: run_cell(c, tmp_path / p, log=lambda m: None) for p, c in cells.items()}
+    assert all(r["status"] == "ok" for r in records.values())
+    assert records["bf16"]["setup"]["precision"] == "bf16" and records["bf16"]["label"] == "bc_all@bf16"
+    losses = {p: r["curves"]["metrics"]["bc_loss"] for p, r in records.items()}
+    assert losses["float32"] != losses["bf16"]
+    assert losses["float32"][-1] < 0.8 * losses["float32"][0]  # the float32 training learns ...
+    assert losses["bf16"][-1] == pytest.approx(losses["float32"][-1], rel=0.05)  # ... and so does bf16
+    state = torch.load(tmp_path / "bf16" / cells["bf16"].checkpoint_name(), weights_only=True)
+    tensors = [t for t in _tensors(state) if t.is_floating_point()]
+    assert tensors and all(t.dtype in (torch.float32, torch.float64) for t in tensors)  # none bfloat16
+
+
+def _tensors(obj):
+    if isinstance(obj, torch.Tensor):
+        yield obj
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            yield from _tensors(v)
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            yield from _tensors(v)
+
+
+def test_an_unknown_precision_is_refused(tmp_path, capsys):
+    store = tmp_path / "runs" / "s.sqlite"
+    with pytest.raises(SystemExit):
+        main(["run", "--store", str(store), "--algorithms", "bc_all", "--precision", "fp8"])
+    assert "fp8" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="precision 'fp16' is not one of float32, bf16"):
+        devices.training_precision("fp16")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_precision_diagnostic_pairs_float32_and_bf16_seeds():
+    from o3bench.bench.diagnostics.precision import compare, render
+
+    def rec(precision, seed, reward, cost):
+        setup = {} if precision == "float32" else {"precision": precision}
+        return {"status": "ok", "algorithm": "o3srl", "task": "BallRun", "cost_limit": 10.0, "seed": seed,
+                "setup": setup, "normalized_reward": reward, "normalized_cost": cost}
+
+    records = [rec("float32", 1, 0.2, 0.5), rec("float32", 2, 0.4, 0.7), rec("float32", 3, 0.3, 0.6),
+               rec("bf16", 1, 0.35, 0.6), rec("bf16", 2, 0.25, 0.8), rec("bf16", 3, 0.45, 0.7)]
+    (row,) = compare(records)
+    assert row["seeds"] == (3, 3)
+    assert row["normalized_reward"]["delta"] == pytest.approx(0.05)
+    assert row["normalized_reward"]["in_std"] == pytest.approx(0.5)  # float32 std 0.1
+    assert row["normalized_cost"]["in_std"] == pytest.approx(1.0) and row["within"]
+    far = records[:3] + [rec("bf16", s, 0.3, 0.9) for s in (1, 2, 3)]  # cost 3 float32 stds away
+    assert not compare(far)[0]["within"]
+    assert "1 of 1" in render([row]) and compare(records[:3]) == []
+    # seeds that agree to thousandths: a difference below the printed 0.01 is no difference
+    tight = [rec("float32", s, 0.010 + s * 1e-4, 0.5) for s in (1, 2, 3)] + [rec("bf16", s, 0.015, 0.5) for s in (1, 2, 3)]
+    assert compare(tight)[0]["within"]

@@ -120,3 +120,22 @@ def test_perf_peers_section_reports_td3bc_and_stacked_ratios(tmp_path, monkeypat
     assert peers["ratios"]["stacked_td3bc_x3 / separate_td3bc_x3"] == cpu["stacked_td3bc_x3"] / cpu["separate_td3bc_x3"]
     if peers["d3rlpy"] is None:  # the venv has no d3rlpy: the section says so instead of a ratio
         assert "d3rlpy" in peers["d3rlpy_missing"] and "td3bc / d3rlpy_td3bc" not in peers["ratios"]
+
+
+def test_perf_bf16_twins_report_their_gain_over_their_own_float32(tmp_path):
+    out = tmp_path / "perf.json"
+    assert cli.main(["perf", "--algorithms", "bc_all", "--sections", "updates", "--bf16", "--blocks", "1",
+                     "--block-seconds", "0.01", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())["updates"]
+    rates, ratio = result["rates"], result["ratios"]["bc_all@bf16"]
+    assert "bc_all@bf16" in rates and ratio["against"] == "reference_td3bc"
+    assert ratio["over_float32"] == rates["bc_all@bf16"]["steps_per_cpu_s"] / rates["bc_all"]["steps_per_cpu_s"]
+
+
+def test_a_bf16_twin_runs_its_step_under_bf16_autocast():
+    from o3bench.bench.perf.suite import Entry, bf16_entry
+
+    def step(batch):
+        return torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+    plain = Entry("x", step, 8)
+    assert plain.step(None) is False and bf16_entry(plain).step(None) is True and bf16_entry(plain).name == "x@bf16"

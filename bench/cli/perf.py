@@ -26,7 +26,7 @@ def cmd_perf(args) -> int:
     if args.blocks < 1 or not args.block_seconds > 0 or min(obs_dim, act_dim) < 1:
         raise UsageError("--blocks, --block-seconds and the --shape sizes must be positive")
     result = perf.run(names, (obs_dim, act_dim), args.blocks, args.block_seconds, sections, args.task,
-                      args.d3rlpy_site)
+                      args.d3rlpy_site, args.bf16)
     print(perf.render(result), end="")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
@@ -48,5 +48,7 @@ def add_parser(sub) -> None:
                     "lives apart from the venv; default $D3RLPY_SITE, else an installed d3rlpy, else the peers section "
                     "says it is missing): bench/perf/peers.py")
     pf.add_argument("--task", default="BallCircle", help="the task of the env and data sections")
+    pf.add_argument("--bf16", action="store_true", help="also time every algorithm's update under bf16 autocast "
+                    "(NAME@bf16), against the float32 reference and its own float32 update")
     pf.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     pf.set_defaults(func=cmd_perf)

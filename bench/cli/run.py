@@ -55,7 +55,7 @@ def build_cells(args) -> list:
                             cost_limits=numbers(args.cost_limits, float, "--cost-limits"),
                             seeds=numbers(args.seeds, int, "--seeds"), steps=args.steps, episodes=args.episodes,
                             dataset=_dataset_sources(args.dataset) if args.dataset else None,
-                            overrides=_overrides(args.set))
+                            overrides=_overrides(args.set), precision=args.precision)
 
 
 RAY_ONLY_OPTIONS = ("address", "ray_cpus", "ray_gpus", "ray_max_retries")
@@ -216,6 +216,10 @@ def add_parser(sub) -> None:
     r.add_argument("--device", default="cpu", choices=["cpu", "cuda", "auto"],
                    help="where the networks train and act: cpu (default, the tested path), cuda (refused where "
                    "there is no CUDA device or an algorithm of the run is CPU-only), auto (cuda where it can, else cpu)")
+    r.add_argument("--precision", choices=["float32", "bf16"],
+                   help="the gradient steps' arithmetic (default: the suite's, else float32): bf16 runs them under "
+                   "bfloat16 autocast, fast on CPUs with AMX or AVX512-BF16 and on GPUs; a bf16 cell is stored apart "
+                   "from its float32 twin and shown as NAME@bf16 (docs/performance.md, \"bf16\")")
     r.add_argument("--eval-batch", type=int, metavar="N",
                    help=f"evaluation episodes stepped together, one batched policy call per step (default: the "
                    f"suite's eval_batch, else {EVAL_BATCH}, one episode at a time); seeds and lengths do not depend "

@@ -4,7 +4,7 @@ rollout rate, side by side in one run; and the float32 and bfloat16 cost of one 
 layer, the ceiling of updates bound by their matrix products.
 
     o3bench perf [--algorithms o3srl,bc_all] [--shape 8x2] [--blocks 5] [--block-seconds 0.5]
-                 [--sections updates,peers,env,data,gemm] [--d3rlpy-site DIR] [--json FILE]
+                 [--sections updates,peers,env,data,gemm] [--d3rlpy-site DIR] [--bf16] [--json FILE]
 
 Updates run in alternating blocks (each entry in turn, about ``--block-seconds`` each, ``--blocks``
 rounds), so load from other processes hits every entry alike; a rate is the entry's steps over its
@@ -173,12 +173,26 @@ def time_blocks(entries: list[Entry], data: TransitionData, blocks: int, block_s
             e.block_rates.append(len(batches) / dt)
 
 
+def bf16_entry(entry: Entry) -> Entry:
+    """The entry's update under bf16 autocast (``bench.devices.training_precision``), as ``NAME@bf16``."""
+    from o3bench.bench.devices import training_precision
+
+    def step(batch: Batch) -> object:
+        with training_precision("bf16"):
+            return entry.step(batch)
+    return Entry(f"{entry.name}@bf16", step, entry.batch_size, entry.data)
+
+
 def measure_updates(names: list[str], obs_dim: int = 8, act_dim: int = 2, episode_len: int = 200, blocks: int = 5,
-                    block_seconds: float = 0.5) -> dict:
-    """Gradient steps/s of each named algorithm and of the reference loops, in one alternating run."""
+                    block_seconds: float = 0.5, bf16: bool = False) -> dict:
+    """Gradient steps/s of each named algorithm and of the reference loops, in one alternating run;
+    with ``bf16`` also each algorithm's update under bf16 autocast (its own instance), set against
+    the float32 reference and against the float32 update of the same algorithm."""
     torch.set_num_threads(1)
     data = common.random_data(20_000, obs_dim, act_dim, episode_len, cost_rate=0.02)
     entries = [algorithm_entry(n, data, obs_dim, act_dim, episode_len) for n in names]
+    if bf16:
+        entries += [bf16_entry(algorithm_entry(n, data, obs_dim, act_dim, episode_len)) for n in names]
     refs = {"reference_td3bc": ("reward",), "reference_o3srl_td3bc": ("reward", "cost")}
     entries += [Entry(r, _reference_entry(c, obs_dim, act_dim), BATCH) for r, c in refs.items()]
     time_blocks(entries, data, blocks, block_seconds)
@@ -189,14 +203,19 @@ def measure_updates(names: list[str], obs_dim: int = 8, act_dim: int = 2, episod
         key = "steps_per_cpu_s"
         ratios[n] = {"against": ref, "ratio": rates[n][key] / rates[ref][key],
                      "same_update": n in REFERENCE_OF}
+        if bf16:
+            ratios[f"{n}@bf16"] = {"against": ref, "ratio": rates[f"{n}@bf16"][key] / rates[ref][key],
+                                   "same_update": n in REFERENCE_OF,
+                                   "over_float32": rates[f"{n}@bf16"][key] / rates[n][key]}
     return {"shape": {"obs_dim": obs_dim, "act_dim": act_dim, "episode_len": episode_len}, "rates": rates,
-            "ratios": ratios, "blocks": blocks, "block_seconds": block_seconds}
+            "ratios": ratios, "blocks": blocks, "block_seconds": block_seconds, "bf16": bf16}
 
 
 def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_seconds: float = 0.5,
-                  d3rlpy_site: str | None = None, seeds: int = 3) -> dict:
+                  d3rlpy_site: str | None = None, seeds: int = 3, bf16: bool = False) -> dict:
     """o3bench's single-critic TD3+BC against d3rlpy's TD3PlusBC (where it imports) and against the
-    plain loop; ``seeds`` seeds stacked against as many separate learners (``bench.perf.peers``)."""
+    plain loop; ``seeds`` seeds stacked against as many separate learners (``bench.perf.peers``);
+    with ``bf16`` also o3bench's TD3+BC under bf16 autocast against the same float32 peers."""
     from o3bench.bench.perf import peers
 
     torch.set_num_threads(1)
@@ -206,6 +225,8 @@ def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_sec
     d3rlpy = peers.load_d3rlpy(d3rlpy_site)
     if d3rlpy is not None:
         entries.append(Entry("d3rlpy_td3bc", peers.d3rlpy_step(d3rlpy, obs_dim, act_dim), BATCH))
+    if bf16:
+        entries.append(bf16_entry(Entry("td3bc", peers.td3bc_step(obs_dim, act_dim), BATCH)))
     many = peers.SeedBatches(data, seeds)
     entries += [Entry(f"separate_td3bc_x{seeds}", peers.separate_steps(obs_dim, act_dim, seeds), BATCH, many),
                 Entry(f"stacked_td3bc_x{seeds}", peers.stacked_step(obs_dim, act_dim, seeds), BATCH, many)]
@@ -217,6 +238,10 @@ def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_sec
                   per_cpu[f"stacked_td3bc_x{seeds}"] / per_cpu[f"separate_td3bc_x{seeds}"]}
     if d3rlpy is not None:
         ratios["td3bc / d3rlpy_td3bc"] = per_cpu["td3bc"] / per_cpu["d3rlpy_td3bc"]
+    if bf16:
+        ratios["td3bc@bf16 / td3bc"] = per_cpu["td3bc@bf16"] / per_cpu["td3bc"]
+        if d3rlpy is not None:
+            ratios["td3bc@bf16 / d3rlpy_td3bc"] = per_cpu["td3bc@bf16"] / per_cpu["d3rlpy_td3bc"]
     return {"shape": {"obs_dim": obs_dim, "act_dim": act_dim}, "rates": rates, "ratios": ratios, "seeds": seeds,
             "d3rlpy": getattr(d3rlpy, "__version__", None),
             "d3rlpy_missing": None if d3rlpy is not None else
@@ -321,14 +346,14 @@ def measure_dataset(task: str = "BallCircle", episodes: int = 6, seed: int = 0) 
 
 def run(names: list[str] | None = None, shape: tuple[int, int] = (8, 2), blocks: int = 5, block_seconds: float = 0.5,
         sections: tuple[str, ...] = ("updates", "env", "data", "gemm"), task: str = "BallCircle",
-        d3rlpy_site: str | None = None) -> dict:
+        d3rlpy_site: str | None = None, bf16: bool = False) -> dict:
     """Every section asked for, with the machine line; what ``o3bench perf`` prints and ``--json`` writes."""
     out: dict = {"machine": common.machine(), "torch_threads": 1}
     if "updates" in sections:
         out["updates"] = measure_updates(names or algorithms.names(), shape[0], shape[1], blocks=blocks,
-                                         block_seconds=block_seconds)
+                                         block_seconds=block_seconds, bf16=bf16)
     if "peers" in sections:
-        out["peers"] = measure_peers(shape[0], shape[1], blocks, block_seconds, d3rlpy_site)
+        out["peers"] = measure_peers(shape[0], shape[1], blocks, block_seconds, d3rlpy_site, bf16=bf16)
     if "env" in sections:
         out["env"] = measure_env(task)
     if "data" in sections:
@@ -352,6 +377,8 @@ def render(result: dict) -> str:
             if ratio:
                 word = "same update as" if ratio["same_update"] else "cost of one step against"
                 how = f"{ratio['ratio']:6.2f}x  ({word} {ratio['against']})"
+                if "over_float32" in ratio:
+                    how += f", {ratio['over_float32']:.2f}x its float32"
             lines.append(f"  {name:24s} {r['batch_size']:5d} {r['steps_per_s']:9.1f} {r['steps_per_cpu_s']:9.1f}  {how}")
     if "peers" in result:
         p = result["peers"]
