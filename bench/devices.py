@@ -65,3 +65,14 @@ def training_precision(precision: str, device: str = "cpu"):
     if precision == "float32":
         return contextlib.nullcontext()
     return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+
+
+def cpu_has_bf16() -> bool | None:
+    """Whether the CPU multiplies bfloat16 natively (AMX or AVX512-BF16 in /proc/cpuinfo's flags);
+    None where the flags cannot be read."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), None)
+    except OSError:
+        return None
+    return None if flags is None else bool({"amx_bf16", "avx512_bf16"} & set(flags))

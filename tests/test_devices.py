@@ -175,3 +175,15 @@ def test_the_precision_diagnostic_pairs_float32_and_bf16_seeds():
     # seeds that agree to thousandths: a difference below the printed 0.01 is no difference
     tight = [rec("float32", s, 0.010 + s * 1e-4, 0.5) for s in (1, 2, 3)] + [rec("bf16", s, 0.015, 0.5) for s in (1, 2, 3)]
     assert compare(tight)[0]["within"]
+
+
+def test_bf16_on_a_cpu_without_bf16_units_is_run_with_a_warning(tmp_path, capsys, monkeypatch, tiny_datasets):
+    monkeypatch.setattr(devices, "cpu_has_bf16", lambda: False)
+    store = tmp_path / "s.sqlite"
+    args = ["run", "--store", str(store), "--algorithms", "bc_all", "--tasks", "BallRun", "--seeds", "1",
+            "--steps", "3", "--episodes", "1", "--dataset", tiny_datasets["BallRun"], "--workers", "1"]
+    assert main(args + ["--precision", "bf16"]) == 0
+    assert "without AMX or AVX512-BF16" in capsys.readouterr().err
+    monkeypatch.setattr(devices, "cpu_has_bf16", lambda: True)
+    assert main(args + ["--precision", "bf16", "--store", str(tmp_path / "t.sqlite")]) == 0
+    assert "AVX512-BF16" not in capsys.readouterr().err

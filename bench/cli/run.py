@@ -101,6 +101,7 @@ def _ray_session(options, checkpoint_dir: Path):
 
 def cmd_run(args) -> int:
     from o3bench.bench import grid
+    from o3bench.bench import devices
     from o3bench.bench.devices import DeviceUnavailable, resolve_device
     from o3bench.bench.runner import pending, run_grid
     from o3bench.bench.store import Store, record_key
@@ -120,6 +121,9 @@ def cmd_run(args) -> int:
         device = resolve_device(args.device, {c.algorithm for c in cells})  # refused before anything runs
     except DeviceUnavailable as e:
         raise UsageError(str(e)) from None
+    if any(c.precision == "bf16" for c in cells) and device == "cpu" and devices.cpu_has_bf16() is False:
+        print("o3bench run: bf16 on a CPU without AMX or AVX512-BF16: its bfloat16 products are emulated, "
+              "slower than float32 (docs/performance.md#bf16)", file=sys.stderr)
     store_path = output_path("--store", args.store)
     ckpt_dir = checkpoint_dir_for(args, store_path)
     if args.dry_run:
