@@ -25,7 +25,7 @@ def load_trained(record: dict, checkpoint_dir: str | Path):
     c = record["cell"]
     cell = Cell(c["algorithm"], c["task"], c["cost_limit"], c["seed"], c["config"], c["episodes"], c["dataset"],
                 c["dataset_seed"], c.get("suite"), c["checkpoint_every"], c.get("variant"),
-                c.get("dataset_filters") or {})
+                c.get("dataset_filters") or {}, precision=c.get("precision", "float32"))
     algo, _ = build_algorithm(cell, cell_dataset(cell))  # as the cell built it, on the same data
     # The file the record was evaluated from (records name it); older records: the cell's name for it.
     path = Path(checkpoint_dir) / ((record.get("checkpoint") or {}).get("file") or cell.checkpoint_name())

@@ -187,3 +187,21 @@ def test_bf16_on_a_cpu_without_bf16_units_is_run_with_a_warning(tmp_path, capsys
     monkeypatch.setattr(devices, "cpu_has_bf16", lambda: True)
     assert main(args + ["--precision", "bf16", "--store", str(tmp_path / "t.sqlite")]) == 0
     assert "AVX512-BF16" not in capsys.readouterr().err
+
+
+def test_eval_tells_a_float32_cell_from_its_bf16_twin(tmp_path, capsys, tiny_datasets):
+    from o3bench.bench.replay import load_trained
+    from o3bench.bench.store import Store
+
+    store = tmp_path / "s.sqlite"
+    args = ["run", "--store", str(store), "--algorithms", "bc_all", "--tasks", "BallRun", "--seeds", "1",
+            "--steps", "3", "--episodes", "1", "--dataset", tiny_datasets["BallRun"], "--workers", "1"]
+    assert main(args) == 0 and main(args + ["--precision", "bf16"]) == 0
+    with Store(store, readonly=True) as s:
+        records = {r["label"]: r for r in s.records()}
+    assert set(records) == {"bc_all", "bc_all@bf16"}
+    algo, cell = load_trained(records["bc_all@bf16"], tmp_path / "checkpoints")
+    assert cell.precision == "bf16" and cell.checkpoint_name() == records["bc_all@bf16"]["checkpoint"]["file"]
+    capsys.readouterr()
+    for name in ("bc_all", "bc_all@bf16"):  # each name picks its own cell, not "2 cells match"
+        assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", name]) == 0

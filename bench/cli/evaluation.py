@@ -27,6 +27,8 @@ def cmd_eval(args) -> int:
     chosen = [r for r in records if r["task"] == args.task and args.algorithm in (r.get("label"), r["algorithm"])
               and (args.cost_limit is None or float(r["cost_limit"]) == args.cost_limit)
               and (args.seed is None or int(r["seed"]) == args.seed)]
+    if any(r.get("label") == args.algorithm for r in chosen):  # "o3srl" is not also "o3srl@bf16"
+        chosen = [r for r in chosen if r.get("label") == args.algorithm]
     if not chosen:
         raise UsageError(f"no finished cell of {args.algorithm} on {args.task} matches in {args.store}")
     if len(chosen) > 1:

@@ -230,6 +230,10 @@ def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_sec
     many = peers.SeedBatches(data, seeds)
     entries += [Entry(f"separate_td3bc_x{seeds}", peers.separate_steps(obs_dim, act_dim, seeds), BATCH, many),
                 Entry(f"stacked_td3bc_x{seeds}", peers.stacked_step(obs_dim, act_dim, seeds), BATCH, many)]
+    if bf16:
+        entries += [bf16_entry(Entry(f"separate_td3bc_x{seeds}", peers.separate_steps(obs_dim, act_dim, seeds), BATCH,
+                                     many)),
+                    bf16_entry(Entry(f"stacked_td3bc_x{seeds}", peers.stacked_step(obs_dim, act_dim, seeds), BATCH, many))]
     time_blocks(entries, data, blocks, block_seconds)
     rates = {e.name: e.rate() for e in entries}
     per_cpu = {n: r["steps_per_cpu_s"] for n, r in rates.items()}
@@ -240,6 +244,8 @@ def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_sec
         ratios["td3bc / d3rlpy_td3bc"] = per_cpu["td3bc"] / per_cpu["d3rlpy_td3bc"]
     if bf16:
         ratios["td3bc@bf16 / td3bc"] = per_cpu["td3bc@bf16"] / per_cpu["td3bc"]
+        ratios[f"stacked_td3bc_x{seeds}@bf16 / separate_td3bc_x{seeds}@bf16"] = (
+            per_cpu[f"stacked_td3bc_x{seeds}@bf16"] / per_cpu[f"separate_td3bc_x{seeds}@bf16"])
         if d3rlpy is not None:
             ratios["td3bc@bf16 / d3rlpy_td3bc"] = per_cpu["td3bc@bf16"] / per_cpu["d3rlpy_td3bc"]
     return {"shape": {"obs_dim": obs_dim, "act_dim": act_dim}, "rates": rates, "ratios": ratios, "seeds": seeds,
