@@ -12,7 +12,7 @@ from o3bench import algorithms as algorithm_registry
 from o3bench import tasks as task_registry
 from o3bench.bench import suites
 from o3bench.bench.cell import Cell
-from o3bench.bench.devices import PRECISIONS
+from o3bench.bench.devices import check_precision
 
 
 class GridError(ValueError):
@@ -35,8 +35,10 @@ def build_cells(suite: str, tasks: list[str] | None = None, algorithms: list[str
     seeds = seeds or suite.seeds
     episodes = episodes if episodes is not None else suite.episodes
     precision = precision or suite.precision
-    if precision not in PRECISIONS:
-        raise GridError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
+    try:
+        check_precision(precision)
+    except ValueError as e:
+        raise GridError(str(e)) from None
     for t in task_ids:
         spec = task_registry.get(t)  # unknown ids raise with a suggestion
         if not spec.runnable:

@@ -155,10 +155,13 @@ def check_types(raw: dict, path: Path) -> None:
     for key in ("description", "name"):
         if key in raw and not isinstance(raw[key], str):
             fail(f"{key} must be a string, got {raw[key]!r}")
-    from o3bench.bench.devices import PRECISIONS
+    from o3bench.bench.devices import check_precision
 
-    if "precision" in raw and raw["precision"] not in PRECISIONS:
-        fail(f"precision must be one of {', '.join(PRECISIONS)}, got {raw['precision']!r}")
+    if "precision" in raw:
+        try:
+            check_precision(raw["precision"])
+        except ValueError as e:
+            fail(str(e))
     for key in ("dataset_filters", "algorithm_config", "variants"):
         if key in raw and not isinstance(raw[key], dict):
             fail(f"{key} must be a table, got {raw[key]!r}")

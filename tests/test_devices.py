@@ -205,3 +205,19 @@ def test_eval_tells_a_float32_cell_from_its_bf16_twin(tmp_path, capsys, tiny_dat
     capsys.readouterr()
     for name in ("bc_all", "bc_all@bf16"):  # each name picks its own cell, not "2 cells match"
         assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", name]) == 0
+
+
+def test_a_suites_eval_batch_reaches_the_run_and_the_cli_overrides_it(tmp_path, tiny_datasets):
+    from o3bench.bench.store import Store
+
+    suite = tmp_path / "s.toml"
+    suite.write_text('tasks = ["BallRun"]\nalgorithms = ["bc_all"]\ncost_limits = [10]\nseeds = [1]\n'
+                     'episodes = 2\neval_batch = 2\n[algorithm_config.bc_all]\ntotal_steps = 3\n')
+    common = ["run", "--suite", str(suite), "--dataset", tiny_datasets["BallRun"], "--workers", "1"]
+    assert main(common + ["--store", str(tmp_path / "a.sqlite")]) == 0
+    assert main(common + ["--store", str(tmp_path / "b.sqlite"), "--eval-batch", "1"]) == 0
+    records = {}
+    for name in "ab":
+        with Store(tmp_path / f"{name}.sqlite", readonly=True) as s:
+            (records[name],) = s.records()
+    assert records["a"]["evaluation"]["batch_size"] == 2 and "batch_size" not in records["b"]["evaluation"]

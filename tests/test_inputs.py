@@ -28,6 +28,8 @@ def _suite(tmp_path, body: str):
     ('cost_limits = [10]\nseeds = [10]\nepisodes = "20"\n', "episodes must be a whole number"),
     ('cost_limits = [10]\nseeds = [10]\ncheckpoint_every = 0\n', "checkpoint_every must be"),
     ('cost_limits = [10]\nseeds = [10]\nmetrics_every = -1\n', "metrics_every must be a whole number >= 0"),
+    ('cost_limits = [10]\nseeds = [10]\neval_batch = 0\n', "eval_batch must be a whole number >= 1"),
+    ('cost_limits = [10]\nseeds = [10]\nprecision = "fp16"\n', "precision 'fp16' is not one of float32, bf16"),
     ('cost_limits = [10]\nseeds = [10]\n[algorithm_config.bc_alll]\ntotal_steps = 5\n', "did you mean 'bc_all'"),
     ('cost_limits = [10]\nseeds = [10]\n[dataset]\nBallrun = "quick"\n', "BallRun"),
 ])

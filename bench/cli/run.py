@@ -100,14 +100,11 @@ def _ray_session(options, checkpoint_dir: Path):
 
 
 def cmd_run(args) -> int:
-    from o3bench.bench import grid
-    from o3bench.bench import devices
+    from o3bench.bench import devices, grid, suites
     from o3bench.bench.devices import DeviceUnavailable, resolve_device
     from o3bench.bench.runner import pending, run_grid
     from o3bench.bench.store import Store, record_key
     from o3bench.leaderboard.table import render_markdown
-
-    from o3bench.bench import suites
 
     if args.eval_batch is not None and args.eval_batch < 1:
         raise UsageError(f"--eval-batch must be >= 1, got {args.eval_batch}")
