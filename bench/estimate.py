@@ -60,6 +60,7 @@ def _stored_rates(records: list[dict], cell: Cell, algorithm_hash: str) -> Rates
     def pick(same_task: bool) -> list[dict]:
         return [r for r in records if r.get("algorithm") == cell.algorithm
                 and r.get("algorithm_config_hash") == algorithm_hash
+                and (r.get("setup") or {}).get("precision", "float32") == cell.precision  # bf16 steps cost less
                 and (r.get("task") == cell.task) == same_task and isinstance(r.get("run"), dict)
                 and r["run"].get("steps_per_s") and r["run"].get("wall_seconds") is not None]
     for same_task, source in ((True, "store"), (False, "store, other task")):
@@ -84,6 +85,7 @@ def probe(cell: Cell, updates: int = 3, act_steps: int = 50) -> Rates:
     from o3bench import algorithms
     from o3bench import tasks
     from o3bench.algorithms.base import BudgetState
+    from o3bench.bench.devices import training_precision
     from o3bench.bench.perf.common import random_data
 
     spec = tasks.get(cell.task)
@@ -94,10 +96,12 @@ def probe(cell: Cell, updates: int = 3, act_steps: int = 50) -> Rates:
     data = algo.prepare(random_data(4096, obs_dim, act_dim, spec.episode_len, cell.seed, cost_rate=0.02))
     batch_size = int(getattr(algo.config, "batch_size", 256))
     gen = torch.Generator().manual_seed(0)
-    algo.update(data.sample(batch_size, gen))  # lazy allocations, not timed
+    with training_precision(cell.precision):
+        algo.update(data.sample(batch_size, gen))  # lazy allocations, not timed
     t0 = time.process_time()
     for _ in range(updates):
-        algo.update(data.sample(batch_size, gen))
+        with training_precision(cell.precision):  # as the cell trains: a context per step
+            algo.update(data.sample(batch_size, gen))
     steps_per_s = updates / max(time.process_time() - t0, 1e-9)
     low, high = env.action_space.low, env.action_space.high
     obs, _ = env.reset(seed=cell.seed)

@@ -96,3 +96,26 @@ def test_dry_run_without_a_store_creates_none_and_probes_unless_told_not_to(tmp_
     row = _lines(captured.out)["bc_all/BallRun/k10/s1"]
     assert row[1] == "1000" and float(row[3]) > 0 and row[-1] == "probe"
     assert "probed bc_all on BallRun" in captured.err and not store.parent.exists()
+
+
+def test_a_bf16_cell_is_not_estimated_from_float32_records(store_copy, capsys):
+    """bf16 steps cost a fraction of float32's: the stored float32 rates are not a bf16 cell's."""
+    args = ["run", "--dry-run", "--no-probe", "--store", str(store_copy), "--algorithms", "bc_all",
+            "--tasks", "BallRun", "--seeds", "40"]
+    assert cli.main(args) == 0
+    assert "store (3 records)" in capsys.readouterr().out
+    assert cli.main(args + ["--precision", "bf16"]) == 0
+    out = capsys.readouterr().out
+    assert "bc_all@bf16/BallRun/k10/s40" in out and "no rate (--no-probe)" in out
+
+
+def test_the_probe_times_a_bf16_cell_in_bf16(monkeypatch):
+    import contextlib
+
+    from o3bench.bench import devices, estimate
+    from o3bench.bench.cell import Cell
+
+    asked = []
+    monkeypatch.setattr(devices, "training_precision", lambda p, device="cpu": asked.append(p) or contextlib.nullcontext())
+    estimate.probe(Cell("bc_all", "BallRun", 10.0, 1, {"hidden": 16}, precision="bf16"), updates=2, act_steps=2)
+    assert asked == ["bf16"] * 3  # the untimed first update and the two timed ones
