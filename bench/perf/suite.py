@@ -220,20 +220,19 @@ def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_sec
 
     torch.set_num_threads(1)
     data = common.random_data(20_000, obs_dim, act_dim, 200, cost_rate=0.02)
-    entries = [Entry("td3bc", peers.td3bc_step(obs_dim, act_dim), BATCH),
-               Entry("reference_td3bc", _reference_entry(("reward",), obs_dim, act_dim), BATCH)]
+    many = peers.SeedBatches(data, seeds)
+
+    def ours() -> list[Entry]:  # fresh learners each call: a bf16 twin trains its own
+        return [Entry("td3bc", peers.td3bc_step(obs_dim, act_dim), BATCH),
+                Entry(f"separate_td3bc_x{seeds}", peers.separate_steps(obs_dim, act_dim, seeds), BATCH, many),
+                Entry(f"stacked_td3bc_x{seeds}", peers.stacked_step(obs_dim, act_dim, seeds), BATCH, many)]
+
+    entries = [*ours(), Entry("reference_td3bc", _reference_entry(("reward",), obs_dim, act_dim), BATCH)]
     d3rlpy = peers.load_d3rlpy(d3rlpy_site)
     if d3rlpy is not None:
         entries.append(Entry("d3rlpy_td3bc", peers.d3rlpy_step(d3rlpy, obs_dim, act_dim), BATCH))
     if bf16:
-        entries.append(bf16_entry(Entry("td3bc", peers.td3bc_step(obs_dim, act_dim), BATCH)))
-    many = peers.SeedBatches(data, seeds)
-    entries += [Entry(f"separate_td3bc_x{seeds}", peers.separate_steps(obs_dim, act_dim, seeds), BATCH, many),
-                Entry(f"stacked_td3bc_x{seeds}", peers.stacked_step(obs_dim, act_dim, seeds), BATCH, many)]
-    if bf16:
-        entries += [bf16_entry(Entry(f"separate_td3bc_x{seeds}", peers.separate_steps(obs_dim, act_dim, seeds), BATCH,
-                                     many)),
-                    bf16_entry(Entry(f"stacked_td3bc_x{seeds}", peers.stacked_step(obs_dim, act_dim, seeds), BATCH, many))]
+        entries += [bf16_entry(e) for e in ours()]
     time_blocks(entries, data, blocks, block_seconds)
     rates = {e.name: e.rate() for e in entries}
     per_cpu = {n: r["steps_per_cpu_s"] for n, r in rates.items()}
@@ -290,7 +289,7 @@ def measure_env(task: str = "BallCircle", episodes: int = 20, repeats: int = 3, 
     from o3bench.algorithms.base import Algorithm
     from o3bench.bench.evaluate import evaluate
 
-    from o3bench.bench.perf.evaluation import raw_env_steps
+    from o3bench.bench.perf.evaluation import _clock, raw_env_steps
 
     spec = tasks.get(task)
     env = tasks.make(spec.id)
@@ -312,9 +311,8 @@ def measure_env(task: str = "BallCircle", episodes: int = 20, repeats: int = 3, 
         for path in (("eval", "raw") if r % 2 else ("raw", "eval")):
             if path == "eval":
                 policy = ReplayPolicy(None, TaskContext(spec.id, 0, 0, spec.episode_len, COST_LIMIT), seed)
-                c0, t0 = time.process_time(), time.perf_counter()
-                n = int(sum(evaluate(policy, spec.id, COST_LIMIT, episodes, seed)["lengths"]))
-                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+                result, wall, cpu = _clock(lambda: evaluate(policy, spec.id, COST_LIMIT, episodes, seed))
+                n = int(sum(result["lengths"]))
             else:
                 n = steps
                 wall, cpu = raw_env_steps(spec.id, steps, seed)
