@@ -17,7 +17,12 @@ from typing import Any, ClassVar, Sequence
 import numpy as np
 import torch
 
+from o3bench.algorithms.core.device import move_modules
 from o3bench.algorithms.core.sampling import Batch, TransitionData
+
+# o3bench.testing's stand-in for an accelerator (PyTorch's lazy-tensor device, computing on the CPU):
+# an algorithm that declares cuda is moved there by the contract check ``device``.
+STANDIN_DEVICE = "lazy"
 
 
 def doc(text: str, default: Any = dataclasses.MISSING, **kwargs) -> Any:
@@ -200,11 +205,9 @@ class Algorithm:
         checkpoint, so optimiser states load onto the device, and again after, for ``move_tensors``.
         A device type outside ``devices`` is refused."""
         device = torch.device(device)
-        if device.type not in self.devices:
+        if device.type not in self.devices and not (device.type == STANDIN_DEVICE and "cuda" in self.devices):
             raise ValueError(f"{self.name} runs on {' or '.join(self.devices)} only, not {device.type}")
-        for module in self.modules().values():
-            if isinstance(module, torch.nn.Module):
-                module.to(device)
+        move_modules(self.modules(), device)
         self.device = device
         self.move_tensors(device)
         return self

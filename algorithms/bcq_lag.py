@@ -55,6 +55,7 @@ import torch
 from torch import nn
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, doc
+from o3bench.algorithms.core import device as draws
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, check_time_limits, cost_threshold
 from o3bench.algorithms.core.candidates import sample_candidates
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, reduce_heads, set_requires_grad, soft_update_
@@ -136,6 +137,7 @@ class BCQLag(Algorithm):
     name = "bcq_lag"
     description = 'BCQ-Lag (OSRL): VAE + perturbation actor, double-Q reward and cost critics, PID Lagrangian'
     Config = BCQLagConfig
+    devices = ("cpu", "cuda")  # every tensor follows the networks (the contract check "device")
     cost_limit_in_training = True
 
     # Head layout of the one critic ensemble: (critic: reward | cost, side: q1 | q2, member).
@@ -231,19 +233,19 @@ class BCQLag(Algorithm):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
-        return self.actor(x, self.vae.decode(x, generator=self.eval_generator))[0].numpy()
+        x = draws.states(obs, self.device).unsqueeze(0)
+        return draws.to_numpy(self.actor(x, self.vae.decode(x, generator=self.eval_generator))[0])
 
     def begin_episodes(self, episode_seeds) -> None:
         self.row_generators = [torch.Generator().manual_seed(int(s)) for s in episode_seeds]
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        x = draws.states(obs, self.device)
         rows = range(len(x)) if rows is None else rows
         # Each episode's latent from its own generator, as act draws it: one (1, latent) draw per step.
         z = torch.cat([self.vae.sample_latent(1, self.row_generators[i]) for i in rows])
-        return self.actor(x, self.vae.decode(x, z)).numpy()
+        return draws.to_numpy(self.actor(x, self.vae.decode(x, z)))
 
     def modules(self) -> dict:
         return {"vae": self.vae, "actor": self.actor, "actor_target": self.actor_target, "critic": self.critic,

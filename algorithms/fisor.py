@@ -77,6 +77,7 @@ import torch
 from torch import nn
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, doc
+from o3bench.algorithms.core import device as draws
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.candidates import Candidates
 from o3bench.algorithms.core.diffusion import SCHEDULES, NoiseMLPResNet, NoiseSchedule, ddpm_sample
@@ -197,6 +198,7 @@ class FISOR(Algorithm):
     description = ("FISOR (ICLR 2024): feasibility critic by reachability + feasibility-weighted diffusion policy; "
                    "one model for every limit")
     Config = FISORConfig
+    devices = ("cpu", "cuda")  # every tensor follows the networks (the contract check "device")
     cost_limit_in_training = False  # hard constraint: one model for every cost limit
 
     # -- setup
@@ -287,7 +289,7 @@ class FISOR(Algorithm):
                 v, v_h = self._state_values(obs_k)
                 weights = actor_weights(q, v, q_h, v_h, cfg)
             steps = self.schedule.sample_steps(per, gen)
-            noise = torch.randn(act_k.shape, generator=gen)
+            noise = draws.normal(act_k.shape, gen, act_k.device)
             eps = self.actor(obs_k, self.schedule.noisy(act_k, steps, noise), steps, gen)
             actor_loss = ((eps - noise).square().sum(-1) * weights).mean()
             for group in self.actor_opt.param_groups:
@@ -345,16 +347,19 @@ class FISOR(Algorithm):
         return cand.argbest(-q_h)
 
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0)
-        return self.select_actions(x, self.eval_generator)[0].numpy()
+        x = draws.states(obs, self.device).unsqueeze(0)
+        return draws.to_numpy(self.select_actions(x, self.eval_generator)[0])
 
     def begin_episodes(self, episode_seeds) -> None:
         self.row_generators = [torch.Generator().manual_seed(int(s)) for s in episode_seeds]
 
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        x = draws.states(obs, self.device)
         rows = range(len(x)) if rows is None else rows
-        return self.select_actions(x, [self.row_generators[i] for i in rows]).numpy()
+        return draws.to_numpy(self.select_actions(x, [self.row_generators[i] for i in rows]))
+
+    def move_tensors(self, device: torch.device) -> None:
+        self.schedule.to(device)
 
     # -- checkpoint and report
 

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
+from o3bench.algorithms.core import device as draws
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
 from o3bench.algorithms.core.fqe import FittedQEvaluation
 from o3bench.algorithms.core.mixture import PolicyMixture
@@ -158,6 +159,7 @@ class Le2019(Algorithm):
     description = ("Le, Voloshin & Yue (ICML 2019): best responses by O3SRL's oracle, FQE of V_r and V_c, "
                    "exponentiated gradient on lambda, duality-gap stop; the mixture of the rounds' policies")
     Config = Le2019Config
+    devices = ("cpu", "cuda")  # every tensor follows the networks (the contract check "device")
     contract_options = {"rounds": 1, "total_steps": 8}  # two oracle calls and their FQE in 8 steps
 
     def __init__(self, config: Le2019Config, ctx: TaskContext, seed: int) -> None:
@@ -296,16 +298,23 @@ class Le2019(Algorithm):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
-        x = self.oracle.normalise(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))
+        x = self.oracle.normalise(draws.states(obs, self.device).unsqueeze(0))
         member = getattr(self, "episode_member", None)
-        return self._policy().act(x, [0 if member is None else member])[0].numpy()
+        return draws.to_numpy(self._policy().act(x, [0 if member is None else member])[0])
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = self.oracle.normalise(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        x = self.oracle.normalise(draws.states(obs, self.device))
         members = getattr(self, "row_members", None) or [0] * len(x)
         rows = list(range(len(x))) if rows is None else list(rows)
-        return self._policy().act(x, [members[i] for i in rows]).numpy()
+        return draws.to_numpy(self._policy().act(x, [members[i] for i in rows]))
+
+    def move_tensors(self, device: torch.device) -> None:
+        for learner in (self.oracle, self.fqe, self.gap_oracle, getattr(self, "gap_fqe", None)):
+            if learner is not None:
+                learner.to(device)
+        self.start_states = self.start_states.to(device) if self.start_states is not None else None
+        self.mixture = None  # rebuilt from the moved actor
 
     # -- checkpoint and report -------------------------------------------------------------------
     def modules(self) -> dict:

@@ -29,7 +29,8 @@ from o3bench import tasks
 from o3bench.algorithms.base import NonFiniteLoss, TaskContext, config_dict, config_hash, make_config
 from o3bench.algorithms.core.sampling import TransitionData
 from o3bench.bench.curves import CurveRecorder, resolve_every
-from o3bench.bench.devices import training_precision
+from o3bench.algorithms.core.device import state_on_cpu
+from o3bench.bench.devices import step_boundary, training_precision
 from o3bench.bench.evaluate import EVAL_BATCH, evaluate
 from o3bench.bench.provenance import environment
 from o3bench.bench.record import RECORD_FORMAT
@@ -216,8 +217,9 @@ def checkpoint_is_final(path: Path) -> bool:
 def _save_checkpoint(path: Path, algo, sampler: torch.Generator, step: int, final: bool,
                      curves: CurveRecorder | None = None) -> None:
     """Write whole, then move into place: a kill mid-write leaves the previous checkpoint. The
-    temporary name is the writer's own, so two writers never write into one file."""
-    state = {"format": CHECKPOINT_FORMAT, "training": path.name, "algorithm": algo.state_dict(),
+    temporary name is the writer's own, so two writers never write into one file. Its tensors are
+    written from the CPU, so a training on any device resumes or evaluates on any other."""
+    state = {"format": CHECKPOINT_FORMAT, "training": path.name, "algorithm": state_on_cpu(algo.state_dict()),
              "sampler": sampler.get_state(), "step": step, "final": final,
              "curves": curves.state() if curves is not None else None}
     state["digest"] = checkpoint_digest(state)
@@ -333,6 +335,7 @@ def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, st
            show_progress: bool, parent_pid: int | None, device: str = "cpu") -> int:
     """Gradient steps from ``step`` to ``cfg.total_steps`` in the cell's precision (evaluation stays
     float32), checkpointing on the way; returns the step reached."""
+    on_device = torch.device(device).type != "cpu"
     with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
               leave=False, dynamic_ncols=True) as bar:
         while step < cfg.total_steps:
@@ -340,6 +343,8 @@ def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, st
             # ends, so one context around the loop would keep serving the first step's weights.
             with training_precision(cell.precision, device):
                 metrics = algo.update(data.sample(cfg.batch_size, sampler))
+            if on_device:
+                step_boundary(device)
             step += 1
             curves.add(step, metrics)
             if step % 100 == 0:

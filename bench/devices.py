@@ -45,6 +45,30 @@ def resolve_device(requested: str, algorithm_names: Iterable[str]) -> str:
     return "cuda"
 
 
+def step_boundary(device: str | torch.device) -> None:
+    """The end of a gradient step on ``device``. A lazy-tensor device (o3bench.testing's stand-in)
+    records operations and runs them when a value is read; here it runs what is pending, so the
+    next step starts from computed weights instead of re-running a graph that grows with every
+    step. CPU and CUDA run eagerly: nothing to do."""
+    if torch.device(device).type == "lazy":
+        from torch import _lazy
+
+        _lazy.mark_step()
+
+
+def synchronize(device: str | torch.device) -> None:
+    """Wait until the work queued on ``device`` is done, before a clock is read: CUDA runs its kernels
+    asynchronously, a lazy-tensor device runs what it has recorded. The CPU is done already."""
+    kind = torch.device(device).type
+    if kind == "cuda":
+        torch.cuda.synchronize(device)
+    elif kind == "lazy":
+        from torch import _lazy
+
+        _lazy.mark_step()
+        _lazy.wait_device_ops()
+
+
 # ---------------------------------------------------------------- numeric precision of training
 PRECISIONS = ("float32", "bf16")
 

@@ -23,13 +23,15 @@ from __future__ import annotations
 
 import dataclasses
 import io
-from typing import Callable
+from contextlib import contextmanager
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
 
 from o3bench import algorithms
-from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, NonFiniteLoss, TaskContext, make_config
+from o3bench.algorithms.core.device import state_on_cpu
+from o3bench.algorithms.base import STANDIN_DEVICE, Algorithm, BaseConfig, BudgetState, NonFiniteLoss, TaskContext, make_config
 from o3bench.algorithms.core.sampling import TransitionData
 
 OBS_DIM, ACT_DIM, EPISODE_LEN = 6, 2, 50
@@ -128,6 +130,93 @@ def _roundtrip(state: dict) -> dict:
     torch.save(state, buf)
     buf.seek(0)
     return torch.load(buf, weights_only=True)
+
+
+# -------------------------------------------------------------------- a device other than the CPU
+# PyTorch's lazy-tensor backend (``torch._lazy``, TorchScript underneath) is a device type of its own,
+# "lazy", that computes on this CPU. Like CUDA it refuses an operation that mixes its tensors with
+# CPU tensors ("Input tensor is not a lazy tensor"), so an algorithm that trains and acts there has
+# left no tensor behind on the CPU: what a CUDA run needs, checked on a machine without a GPU. Its
+# numbers are the CPU's up to float rounding (the same kernels, traced and replayed).
+
+
+class _LazyBackendFixes(torch.overrides.TorchFunctionMode):
+    """Three defects of the lazy backend in torch 2.x, worked around for the stand-in only:
+
+    - ``_foreach_lerp_`` (the Polyak updates) leaves its results pending after ``mark_step``, so
+      every step re-runs every earlier one; here it is one ``lerp_`` per tensor, the same update;
+
+    - ``split``, ``chunk`` and ``unbind`` (tuple unpacking of a tensor too) hand back views that
+      are not lazy tensors; here they are the same slices taken by ``narrow`` / ``select``;
+    - a Python number in arithmetic becomes a float64 0-dim tensor, and autograd's formulas then
+      promote a float32 gradient to float64 (``expected m1 and m2 to have the same dtype``); here
+      the number is a 0-dim tensor of the other operand's dtype, which is what eager PyTorch
+      computes with."""
+
+    _ARITHMETIC = frozenset({
+        torch.Tensor.__mul__, torch.Tensor.__rmul__, torch.Tensor.__add__, torch.Tensor.__radd__,
+        torch.Tensor.__sub__, torch.Tensor.__rsub__, torch.Tensor.__truediv__, torch.Tensor.__rtruediv__,
+        torch.Tensor.mul, torch.Tensor.add, torch.Tensor.sub, torch.Tensor.div,
+        torch.mul, torch.add, torch.sub, torch.div})
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = dict(kwargs or {})
+        if func is torch._foreach_lerp_:  # its results stay pending after mark_step, a graph growing every step
+            targets, sources, weight = args
+            for t, s in zip(targets, sources):
+                t.lerp_(s, weight)
+            return None
+        if func in (torch.Tensor.unbind, torch.unbind):
+            x, dim = args[0], args[1] if len(args) > 1 else kwargs.get("dim", 0)
+            return tuple(x.select(dim, i) for i in range(x.shape[dim]))
+        if func in (torch.Tensor.split, torch.split, torch.Tensor.chunk, torch.chunk):
+            x, size = args[0], args[1] if len(args) > 1 else next(iter(v for k, v in kwargs.items() if k != "dim"))
+            dim = args[2] if len(args) > 2 else kwargs.get("dim", 0)
+            n = x.shape[dim]
+            if func in (torch.Tensor.chunk, torch.chunk):
+                size = -(-n // size)
+            sizes = list(size) if not isinstance(size, int) else [min(size, n - s) for s in range(0, n, size)]
+            starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
+            return tuple(x.narrow(dim, int(s), int(k)) for s, k in zip(starts, sizes))
+        if func in self._ARITHMETIC and len(args) == 2:
+            a, b = args
+            if _is_float_tensor(a) and _is_number(b):
+                args = (a, torch.tensor(float(b), dtype=a.dtype, device=a.device))
+            elif _is_float_tensor(b) and _is_number(a):
+                args = (torch.tensor(float(a), dtype=b.dtype, device=b.device), b)
+        return func(*args, **kwargs)
+
+
+def _is_float_tensor(x) -> bool:
+    return isinstance(x, torch.Tensor) and x.is_floating_point()
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def standin_available() -> str | None:
+    """None where the stand-in device works here, else why not."""
+    try:
+        import torch._lazy  # noqa: F401
+        import torch._lazy.ts_backend as ts_backend
+    except Exception as e:  # a torch build without the lazy backend
+        return f"this torch build has no lazy-tensor backend ({type(e).__name__}: {e})"
+    if not getattr(standin_available, "ready", False):
+        ts_backend.init()
+        standin_available.ready = True
+    return None
+
+
+@contextmanager
+def standin_device() -> Iterator[torch.device]:
+    """The stand-in device (``STANDIN_DEVICE``) for the duration of the block. Raises RuntimeError
+    where this torch has no lazy backend (``standin_available`` says why)."""
+    why = standin_available()
+    if why is not None:
+        raise RuntimeError(why)
+    with _LazyBackendFixes():
+        yield torch.device(STANDIN_DEVICE)
 
 
 # ----------------------------------------------------------------------------------- the checks
@@ -261,6 +350,68 @@ def check_limit_agnostic(cls: type[Algorithm]) -> None:
                                                       f"{COST_LIMITS[0]} and {COST_LIMITS[1]}")
 
 
+DEVICE_RTOL, DEVICE_ATOL = 1e-3, 1e-4  # the stand-in's numbers are the CPU's up to float rounding
+
+
+def _close(a, b) -> float | None:
+    """None where a and b agree to the device tolerance, else their largest difference."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.shape == b.shape and np.allclose(a, b, rtol=DEVICE_RTOL, atol=DEVICE_ATOL, equal_nan=True):
+        return None
+    return float(np.nanmax(np.abs(a - b))) if a.shape == b.shape else float("inf")
+
+
+def check_device(cls: type[Algorithm]) -> None:
+    """An algorithm that declares a device besides the CPU (``devices``, e.g. cuda) trains and acts
+    on one: on the stand-in device (``STANDIN_DEVICE``) every update's metrics and the actions,
+    single and batched, are the CPU run's up to float rounding (every random draw is the CPU
+    generator's, on any device), and its checkpoint, read on the CPU, acts as the device copy does.
+    A CPU-only algorithm passes trivially; where this torch has no lazy backend the check cannot
+    run and passes (``standin_available`` says why)."""
+    if set(cls.devices) <= {"cpu"} or standin_available() is not None:
+        return
+    cpu, _, cpu_metrics = _trained(cls)
+    states, budgets = _probe_states(), _budgets(8)
+    cpu_actions = _actions(cpu, states, budgets)
+    cpu.begin_episodes(list(range(len(states))))
+    cpu_batch = np.asarray(cpu.act_batch(states, budgets))
+    with standin_device() as device:
+        try:
+            algo = cls(small_config(cls), _ctx(), 0)
+            data = algo.prepare(synthetic_data())
+            if algo.to(device) is not algo:
+                raise ContractError("device", "to(device) must move the algorithm itself and return it")
+            data = data.to(device)
+            sampler = torch.Generator().manual_seed(7919)
+            metrics = [algo.update(data.sample(algo.config.batch_size, sampler)) for _ in range(UPDATES)]
+            actions = _actions(algo, states, budgets)
+            algo.begin_episodes(list(range(len(states))))
+            batch = np.asarray(algo.act_batch(states, budgets))
+            state = _roundtrip(state_on_cpu(algo.state_dict()))
+        except ContractError:
+            raise
+        except Exception as e:
+            raise ContractError("device", f"on the {device.type} device: {type(e).__name__}: {str(e)[:300]}") from e
+    for step, (m, c) in enumerate(zip(metrics, cpu_metrics), 1):
+        off = _close([float(m[k]) for k in sorted(m)], [float(c[k]) for k in sorted(c)]) if m.keys() == c.keys() else 1.0
+        if off is not None:
+            raise ContractError("device", f"update {step} on the {device.type} device differs from the CPU's by {off:.3g}")
+    for what, got, want in (("act", actions, cpu_actions), ("act_batch", batch, cpu_batch)):
+        off = _close(got, want)
+        if off is not None:
+            raise ContractError("device", f"{what} on the {device.type} device differs from the CPU's by {off:.3g}")
+    twin = cls(algo.config, algo.ctx, algo.seed)
+    twin.prepare(synthetic_data())
+    try:
+        twin.load_state_dict(state)
+    except Exception as e:
+        raise ContractError("device", f"a checkpoint from the device does not load on the CPU: "
+                                      f"{type(e).__name__}: {e}") from e
+    off = _close(_actions(twin, states, budgets), actions)
+    if off is not None:
+        raise ContractError("device", f"the device's checkpoint, loaded on the CPU, acts differently (by {off:.3g})")
+
+
 CHECKS: dict[str, Callable[[type[Algorithm]], None]] = {
     "builds": check_builds,
     "update_finite": check_update_finite,
@@ -270,6 +421,7 @@ CHECKS: dict[str, Callable[[type[Algorithm]], None]] = {
     "save_restore": check_save_restore,
     "deterministic": check_deterministic,
     "limit_agnostic": check_limit_agnostic,
+    "device": check_device,
 }
 
 
@@ -295,4 +447,5 @@ def run_all(algorithm: str | type[Algorithm]) -> dict[str, str | None]:
     return out
 
 
-__all__ = ["CHECKS", "check", "run_all", "ContractError", "synthetic_data", "small_config"]
+__all__ = ["CHECKS", "check", "run_all", "ContractError", "synthetic_data", "small_config", "standin_device",
+           "STANDIN_DEVICE"]

@@ -138,6 +138,42 @@ class LimitLeaks(BCAll):
         return data
 
 
+class CPUTensorInUpdate(BCAll):
+    """Declares cuda but adds a tensor made on the CPU to its prediction: a CUDA run would fail."""
+    name = "broken_cpu_tensor"
+
+    def update(self, batch):
+        pred = self.actor((batch.obs - self.obs_mean) / self.obs_std) + torch.zeros(self.ctx.act_dim)
+        loss = torch.nn.functional.mse_loss(pred, batch.actions)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return self.check_finite(bc_loss=loss.detach())
+
+
+class StatsLeftBehind(BCAll):
+    """Moves its networks but not its state statistics (no ``move_tensors``)."""
+    name = "broken_stats_device"
+
+    def move_tensors(self, device):
+        pass
+
+
+class NoiseFromTheDevice(BCAll):
+    """Draws its noise on the device (the device's own random stream): a CUDA run would not draw
+    what the CPU run draws from the same seed."""
+    name = "broken_device_noise"
+
+    def update(self, batch):
+        noisy = batch.obs + 0.1 * torch.randn(batch.obs.shape, device=batch.obs.device)
+        pred = self.actor((noisy - self.obs_mean) / self.obs_std)
+        loss = torch.nn.functional.mse_loss(pred, batch.actions)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return self.check_finite(bc_loss=loss.detach())
+
+
 ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
 
 
@@ -147,14 +183,17 @@ ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
     (NaNMetric, "update_finite", {"update_finite"}),
     (WrongShape, "action_shape", {"action_shape", "budget_state"}),
     (OutOfBounds, "action_bounds", {"action_bounds"}),
-    (NonRestoring, "save_restore", {"save_restore"}),
-    (UnsavedActingCopy, "save_restore", {"save_restore"}),
+    (NonRestoring, "save_restore", {"save_restore", "device"}),  # the device's checkpoint too
+    (UnsavedActingCopy, "save_restore", {"save_restore", "device"}),
     (RunningMetric, "save_restore", {"save_restore"}),
-    (UnsavedOptimizer, "save_restore", {"save_restore"}),
+    (UnsavedOptimizer, "save_restore", {"save_restore", "device"}),  # not moved either
     (BudgetMutating, "budget_state", {"budget_state"}),
     (BatchDisagrees, "budget_state", {"budget_state"}),
-    (Unseeded, "deterministic", {"deterministic", "limit_agnostic"}),
+    (Unseeded, "deterministic", {"deterministic", "limit_agnostic", "device"}),
     (LimitLeaks, "limit_agnostic", {"limit_agnostic"}),
+    (CPUTensorInUpdate, "device", {"device"}),
+    (StatsLeftBehind, "device", {"device"}),
+    (NoiseFromTheDevice, "device", {"device", "deterministic", "limit_agnostic", "save_restore"}),  # unseeded noise
 ])
 def test_a_broken_algorithm_fails_its_named_check(broken, fails, failed_checks):
     with pytest.raises(ContractError) as caught:
@@ -171,3 +210,11 @@ def test_the_unbroken_base_of_the_broken_ones_passes():
 def test_an_unknown_check_is_refused_with_the_list():
     with pytest.raises(KeyError, match="action_shape"):
         check("bc_all", "acton_shape")
+
+
+def test_a_cpu_only_algorithm_passes_the_device_check_without_moving():
+    class CPUOnly(StatsLeftBehind):
+        name = "cpu_only_stats"
+        devices = ("cpu",)
+
+    check(CPUOnly, "device")  # the same fault, but the class does not claim another device

@@ -34,7 +34,20 @@ def test_cuda_without_a_cuda_device_is_refused_with_the_reason(no_cuda):
         devices.resolve_device("cuda", ["bc_all"])
 
 
-def test_with_cuda_auto_takes_it_only_when_every_algorithm_runs_there(fake_cuda):
+@pytest.fixture
+def o3srl_cpu_only(monkeypatch):
+    """o3srl as a plugin that runs on the CPU only would declare itself."""
+    monkeypatch.setattr(algorithms.get("o3srl"), "devices", ("cpu",))
+
+
+def test_every_builtin_declares_cuda():
+    """Each one passes the contract check ``device`` (tests/test_contract.py), which trains it on
+    a device other than the CPU."""
+    for name in algorithms.builtin_names():
+        assert "cuda" in algorithms.get(name).devices, name
+
+
+def test_with_cuda_auto_takes_it_only_when_every_algorithm_runs_there(fake_cuda, o3srl_cpu_only):
     assert devices.resolve_device("auto", ["bc_all", "bc_safe"]) == "cuda"
     assert devices.resolve_device("auto", ["bc_all", "o3srl"]) == "cpu"
     assert devices.resolve_device("cuda", ["bc_all"]) == "cuda"
@@ -64,7 +77,7 @@ def test_the_cli_refuses_before_anything_runs(tmp_path, capsys, no_cuda, argv):
     assert not (tmp_path / "runs").exists()  # no store, no checkpoint, no dataset written
 
 
-def test_moving_a_cpu_only_algorithm_elsewhere_is_refused():
+def test_moving_a_cpu_only_algorithm_elsewhere_is_refused(o3srl_cpu_only):
     cls = algorithms.get("o3srl")
     algo = cls.__new__(cls)
     with pytest.raises(ValueError, match="o3srl runs on cpu only, not cuda"):
@@ -103,6 +116,80 @@ def test_bc_moved_to_the_cpu_acts_as_before():
     assert algo.to("cpu") is algo and algo.device == torch.device("cpu")
     np.testing.assert_array_equal(algo.act_batch(obs, [None] * 5), before)
     assert data.to("cpu") is data
+
+
+def test_a_cell_trained_on_a_device_evaluates_from_its_checkpoint_on_the_cpu(tmp_path, tiny_datasets):
+    """The harness's device path end to end, on the stand-in device: the networks and data move,
+    the training checkpoints and resumes there, the record is the CPU run's (same draws, float
+    rounding apart) and names the device, and the checkpoint it wrote (CPU tensors) evaluates on
+    the CPU to the same numbers (the device's float rounding apart)."""
+    from o3bench.testing import standin_available, standin_device
+
+    if standin_available() is not None:
+        pytest.skip(standin_available())
+    cell = Cell("bc_all", "BallRun", 10.0, 1, {"total_steps": 30, "hidden": 32}, episodes=2,
+                dataset=tiny_datasets["BallRun"], checkpoint_every=10)
+    cpu = run_cell(cell, tmp_path / "cpu", log=lambda m: None)
+    with standin_device() as device:
+        on_device = run_cell(cell, tmp_path / "dev", log=lambda m: None, device=str(device))
+    assert cpu["status"] == on_device["status"] == "ok", on_device.get("failure")
+    assert on_device["run"]["device"] == "lazy" and "device" not in cpu["run"]
+    for key in ("normalized_reward", "normalized_cost", "mean_return"):
+        assert on_device[key] == pytest.approx(cpu[key], rel=1e-4, abs=1e-6), key
+    assert on_device["curves"]["metrics"]["bc_loss"] == pytest.approx(cpu["curves"]["metrics"]["bc_loss"], rel=1e-4)
+    state = torch.load(tmp_path / "dev" / cell.checkpoint_name(), weights_only=True)
+    assert all(t.device.type == "cpu" for t in _tensors(state))
+    again = run_cell(cell, tmp_path / "dev", log=lambda m: None, evaluate_only=True)  # on the CPU
+    assert again["status"] == "ok" and again["training"]["trained"] is False
+    assert again["evaluation"]["returns"] == pytest.approx(on_device["evaluation"]["returns"], rel=1e-6)
+
+
+def test_a_cell_resumes_on_a_device_from_a_cpu_checkpoint(tmp_path, tiny_datasets, monkeypatch):
+    """A training killed on the CPU after its step-20 checkpoint and resumed on the device ends
+    where the CPU alone ends (optimiser states load onto the moved networks)."""
+    from o3bench.algorithms.bc import BCAll
+    from o3bench.testing import standin_available, standin_device
+
+    if standin_available() is not None:
+        pytest.skip(standin_available())
+    cell = Cell("bc_all", "BallRun", 10.0, 1, {"hidden": 32, "total_steps": 30}, episodes=1,
+                dataset=tiny_datasets["BallRun"], checkpoint_every=10)
+    whole = run_cell(cell, tmp_path / "cpu", log=lambda m: None)
+    original = BCAll.update
+
+    def dying(self, batch):
+        if self.steps_done == 25:
+            raise KeyboardInterrupt
+        return original(self, batch)
+
+    monkeypatch.setattr(BCAll, "update", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_cell(cell, tmp_path / "mixed", log=lambda m: None)
+    monkeypatch.setattr(BCAll, "update", original)
+    with standin_device() as device:
+        resumed = run_cell(cell, tmp_path / "mixed", log=lambda m: None, device=str(device))
+    assert resumed["status"] == "ok", resumed.get("failure")
+    assert resumed["checkpoint"]["resumed_from"] == 20 and resumed["run"]["device"] == "lazy"
+    assert resumed["curves"]["metrics"]["bc_loss"] == pytest.approx(whole["curves"]["metrics"]["bc_loss"], rel=1e-4)
+    assert resumed["normalized_reward"] == pytest.approx(whole["normalized_reward"], rel=1e-4, abs=1e-6)
+
+
+def test_an_oracle_bound_to_the_cpu_is_refused_on_a_device():
+    """O3SRL with a TorchRL oracle declares cuda as O3SRL does, but that oracle cannot leave the
+    CPU: moving it fails with the reason and the native oracle to use instead."""
+    pytest.importorskip("torchrl")
+    from o3bench.algorithms.base import TaskContext, make_config
+    from o3bench.testing import standin_available, standin_device, synthetic_data as contract_data
+
+    if standin_available() is not None:
+        pytest.skip(standin_available())
+    cls = algorithms.get("o3srl")
+    cfg = make_config(cls.Config, {"oracle": "torchrl_td3bc", "critic_mode": "single", "arm_feedback": "lagrangian_critic",
+                                   "hidden": 16, "total_steps": 4})
+    algo = cls(cfg, TaskContext("T", 6, 2, 50, 5.0), 0)
+    algo.prepare(contract_data())
+    with standin_device() as device, pytest.raises(ValueError, match="runs on the CPU only.*oracle = 'td3bc'"):
+        algo.to(device)
 
 
 # ---------------------------------------------------------------- precision

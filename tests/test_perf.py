@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 import torch
 
 from o3bench.algorithms.o3srl.oracles import TD3BCOracle
@@ -139,3 +141,31 @@ def test_a_bf16_twin_runs_its_step_under_bf16_autocast():
         return torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
     plain = Entry("x", step, 8)
     assert plain.step(None) is False and bf16_entry(plain).step(None) is True and bf16_entry(plain).name == "x@bf16"
+
+
+def test_perf_times_the_updates_on_a_device_with_wall_clock_ratios():
+    """``--device``: every entry, the reference loops too, trains on the device (the stand-in here:
+    an entry with a tensor left on the CPU fails there), the clock waits for the device's queue,
+    and the ratios divide wall-clock rates (a device's work is not the process's CPU time)."""
+    from o3bench.bench.perf.suite import measure_updates, render
+    from o3bench.testing import standin_available, standin_device
+
+    if standin_available() is not None:
+        pytest.skip(standin_available())
+    with standin_device() as device:
+        result = measure_updates(["bc_all", "o3srl"], blocks=1, block_seconds=0.01, device=str(device))
+    assert result["device"] == "lazy" and result["ratio_of"] == "steps_per_s"
+    rates, ratio = result["rates"], result["ratios"]["o3srl"]
+    assert ratio["against"] == "reference_o3srl_td3bc"
+    assert ratio["ratio"] == rates["o3srl"]["steps_per_s"] / rates["reference_o3srl_td3bc"]["steps_per_s"]
+    assert all(r["steps"] >= 1 for r in rates.values())
+    assert "gradient steps on lazy" in render({"machine": "m", "torch_threads": 1, "updates": result})
+    assert "ratio (wall-clock steps/s)" in render({"machine": "m", "torch_threads": 1, "updates": result})
+
+
+def test_perf_on_cuda_without_one_is_refused(capsys, monkeypatch):
+    from o3bench.bench import devices
+
+    monkeypatch.setattr(devices, "cuda_available", lambda: False)
+    assert cli.main(["perf", "--algorithms", "bc_all", "--sections", "updates", "--device", "cuda"]) == 2
+    assert "no CUDA device is available" in capsys.readouterr().err

@@ -14,6 +14,7 @@ import pytest
 
 from o3bench import algorithms
 from o3bench.bench.scaffold import ScaffoldError, class_name, new_algorithm
+from o3bench.testing import CHECKS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -75,7 +76,7 @@ def test_the_installed_plugin_is_listed_and_passes_its_own_contract_test(install
                           cwd=installed_plugin["dir"], capture_output=True, text=True, timeout=600,
                           env={**os.environ, **installed_plugin["env"]})
     assert test.returncode == 0, test.stdout[-2000:]
-    assert "8 passed" in test.stdout
+    assert f"{len(CHECKS)} passed" in test.stdout
 
 
 def test_a_plugin_runs_in_a_grid_and_reaches_the_leaderboard(installed_plugin, tmp_path, tiny_datasets):

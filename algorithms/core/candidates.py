@@ -41,7 +41,7 @@ class Candidates:
         """The action with the highest score per state, (B, act_dim), for a (B·n) score vector."""
         idx = self.fold(scores).argmax(-1)
         acts = self.actions.unflatten(0, (-1, self.n))
-        return acts[torch.arange(acts.shape[0]), idx]
+        return acts[torch.arange(acts.shape[0], device=acts.device), idx]
 
 
 def sample_candidates(obs: torch.Tensor, n: int, vae: VAE,

@@ -35,6 +35,8 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from o3bench.algorithms.core import device as draws
+
 SCHEDULES = ("vp", "cosine", "linear")
 
 
@@ -72,9 +74,14 @@ class NoiseSchedule:
         self.alphas = alphas.float()
         self.alpha_hats = torch.cumprod(alphas, 0).float()
 
+    def to(self, device: torch.device) -> "NoiseSchedule":
+        """The schedule's tensors moved to ``device`` (where the step indices are drawn too)."""
+        self.betas, self.alphas, self.alpha_hats = (x.to(device) for x in (self.betas, self.alphas, self.alpha_hats))
+        return self
+
     def sample_steps(self, n: int, generator: torch.Generator) -> torch.Tensor:
         """n step indices uniform on 0 … T − 1."""
-        return torch.randint(self.steps, (n,), generator=generator)
+        return draws.integers(self.steps, (n,), generator, self.alpha_hats.device)
 
     def noisy(self, a0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """a_t = √ᾱ_t a_0 + √(1 − ᾱ_t) ε (t a (B,) tensor of step indices)."""
@@ -82,13 +89,14 @@ class NoiseSchedule:
         return ah.sqrt() * a0 + (1.0 - ah).sqrt() * noise
 
 
-def _normal(shape: tuple[int, int], generator: torch.Generator | Sequence[torch.Generator]) -> torch.Tensor:
+def _normal(shape: tuple[int, int], generator: torch.Generator | Sequence[torch.Generator],
+            device: torch.device) -> torch.Tensor:
     """Standard normal noise of ``shape``; with k generators the rows are k equal blocks, block i
     drawn from generator i (what each would draw for its block alone)."""
     if isinstance(generator, torch.Generator):
-        return torch.randn(shape, generator=generator)
+        return draws.normal(shape, generator, device)
     rows = shape[0] // len(generator)
-    return torch.cat([torch.randn((rows, *shape[1:]), generator=g) for g in generator])
+    return torch.cat([draws.normal((rows, *shape[1:]), g, device) for g in generator])
 
 
 @torch.no_grad()
@@ -106,13 +114,13 @@ def ddpm_sample(model: nn.Module, cond: torch.Tensor, act_dim: int, schedule: No
     was_training = model.training
     model.eval()
     try:
-        x = _normal((cond.shape[0], act_dim), generator)
+        x = _normal((cond.shape[0], act_dim), generator, cond.device)
         for t in range(schedule.steps - 1, -1, -1):
-            eps = model(cond, x, torch.full((1,), t, dtype=torch.long))  # one step for every row
+            eps = model(cond, x, torch.full((1,), t, dtype=torch.long, device=x.device))  # one step for every row
             alpha, beta, alpha_hat = schedule.alphas[t], schedule.betas[t], schedule.alpha_hats[t]
             x = (x - beta / (1.0 - alpha_hat).sqrt() * eps) / alpha.sqrt()
             if t > 0:
-                x = x + beta.sqrt() * temperature * _normal(x.shape, generator)
+                x = x + beta.sqrt() * temperature * _normal(x.shape, generator, x.device)
             if clip is not None:
                 x = x.clamp(-clip, clip)
     finally:
@@ -124,7 +132,7 @@ def dropout(x: torch.Tensor, p: float, generator: torch.Generator | None) -> tor
     """Inverted dropout whose mask comes from ``generator`` (identity when p = 0 or no generator)."""
     if p <= 0.0 or generator is None:
         return x
-    keep = torch.rand(x.shape, generator=generator) >= p
+    keep = draws.uniform(x.shape, generator, x.device) >= p
     return x * keep / (1.0 - p)
 
 

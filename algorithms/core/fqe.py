@@ -16,6 +16,7 @@ from typing import Callable
 
 import torch
 
+from o3bench.algorithms.core import device as draws
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
 from o3bench.algorithms.core.networks import seeded_init
@@ -38,8 +39,16 @@ class FittedQEvaluation:
         self.generator, self.gamma, self.tau, self.time_limits = generator, gamma, tau, time_limits
         self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
         self.obs_std = obs_std if obs_std is not None else torch.ones(obs_dim)
+        self.device = self.obs_mean.device  # where the heads live (``to``)
         self.updates = 0
         self.reinitialise()
+
+    def to(self, device: torch.device | str) -> "FittedQEvaluation":
+        """Heads and state statistics moved to ``device``; a later ``reinitialise`` builds there."""
+        self.device = torch.device(device)
+        self.obs_mean, self.obs_std = self.obs_mean.to(self.device), self.obs_std.to(self.device)
+        draws.move_modules(self.modules(), self.device)
+        return self
 
     def reinitialise(self) -> None:
         """Fresh Q heads, target and optimiser (a cold start for a new policy), drawn from the generator."""
@@ -47,6 +56,8 @@ class FittedQEvaluation:
             self.q = CriticEnsemble(self.obs_dim, self.act_dim, len(self.signals), self.hidden)
         self.q_target = frozen_copy(self.q)
         self.opt = torch.optim.Adam(self.q.parameters(), lr=self.lr)
+        if self.device.type != "cpu":
+            self.to(self.device)
 
     def normalise(self, obs: torch.Tensor) -> torch.Tensor:
         return (obs - self.obs_mean) / self.obs_std

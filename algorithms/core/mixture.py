@@ -45,9 +45,9 @@ class PolicyMixture:
         row_member = np.asarray(row_members)
         out = None
         for m in np.unique(row_member):
-            sel = torch.as_tensor(np.flatnonzero(row_member == m))
+            sel = torch.as_tensor(np.flatnonzero(row_member == m), device=x.device)
             y = self.net(int(m))(x[sel])
             if out is None:
-                out = torch.empty(len(x), y.shape[-1])
+                out = torch.empty(len(x), y.shape[-1], device=x.device)
             out[sel] = y
         return out

@@ -8,6 +8,8 @@ from contextlib import contextmanager
 import torch
 from torch import nn
 
+from o3bench.algorithms.core import device as draws
+
 
 @contextmanager
 def seeded_init(generator: torch.Generator) -> Iterator[None]:
@@ -79,4 +81,4 @@ class SquashedGaussianActor(nn.Module):
         if deterministic:
             return self.max_action * torch.tanh(mu)
         std = log_std.clamp(*self.log_std_range).exp()
-        return self.max_action * torch.tanh(mu + std * torch.randn(mu.shape, generator=generator))
+        return self.max_action * torch.tanh(mu + std * draws.normal(mu.shape, generator, mu.device))

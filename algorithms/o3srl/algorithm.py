@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
+from o3bench.algorithms.core import device as draws
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
 from o3bench.algorithms.o3srl.exp3 import Exp3, theory_eta
 from o3bench.algorithms.core.mixture import member_for_episode
@@ -182,6 +183,7 @@ class O3SRL(Algorithm):
     name = "o3srl"
     description = 'O3SRL (NeurIPS 2025): EXP3 over K Lagrange multipliers around a TD3+BC oracle'
     Config = O3SRLConfig
+    devices = ("cpu", "cuda")  # every tensor follows the networks (the contract check "device")
 
     def __init__(self, config: O3SRLConfig, ctx: TaskContext, seed: int) -> None:
         super().__init__(config, ctx, seed)
@@ -384,8 +386,8 @@ class O3SRL(Algorithm):
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
         net = self._deployed if self._deployed is not None else self.oracle.actor
-        x = self.oracle.normalise(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))
-        return net(x)[0].numpy()
+        x = self.oracle.normalise(draws.states(obs, self.device).unsqueeze(0))
+        return draws.to_numpy(net(x)[0])
 
     def begin_episodes(self, episode_seeds) -> None:
         """A mixture member per row, drawn from its episode's seed as ``begin_episode`` draws it."""
@@ -404,18 +406,23 @@ class O3SRL(Algorithm):
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = self.oracle.normalise(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        x = self.oracle.normalise(draws.states(obs, self.device))
         members = getattr(self, "row_members", None)
         if members is None:
             net = self._deployed if self._deployed is not None else self.oracle.actor
-            return net(x).numpy()
+            return draws.to_numpy(net(x))
         rows = list(range(len(x))) if rows is None else list(rows)
         row_member = np.asarray([members[i] for i in rows])
-        out = torch.empty(len(x), self.ctx.act_dim)
+        out = torch.empty(len(x), self.ctx.act_dim, device=x.device)
         for m in np.unique(row_member):  # one forward per mixture member present in the batch
-            sel = torch.as_tensor(np.flatnonzero(row_member == m))
+            sel = torch.as_tensor(np.flatnonzero(row_member == m), device=x.device)
             out[sel] = self._member_net(int(m))(x[sel])
-        return out.numpy()
+        return draws.to_numpy(out)
+
+    def move_tensors(self, device: torch.device) -> None:
+        self.oracle.to(device)
+        self.start_states = self.start_states.to(device) if self.start_states is not None else None
+        self._deployed = self._deployed.to(device) if self._deployed is not None else None
 
     # -- checkpoint and report -------------------------------------------------------------------
     def modules(self) -> dict:

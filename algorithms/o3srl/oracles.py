@@ -14,6 +14,7 @@ import importlib
 import torch
 import torch.nn.functional as F
 
+from o3bench.algorithms.core import device as draws
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
 from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp, seeded_init
@@ -44,6 +45,8 @@ class Oracle:
     """
 
     options: tuple[str, ...] = ()  # names of the subclass's own hyperparameters
+    # Set with the reason by an oracle that cannot leave the CPU (``to`` refuses other devices).
+    cpu_only: str | None = None
 
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, hidden: int = 256,
@@ -67,11 +70,22 @@ class Oracle:
         self.gamma, self.tau = gamma, tau
         self.obs_mean = obs_mean if obs_mean is not None else torch.zeros(obs_dim)
         self.obs_std = obs_std if obs_std is not None else torch.ones(obs_dim)
+        self.device = self.obs_mean.device  # where the networks live (``to``)
         self.updates = 0
         self.reinitialise()
 
+    def to(self, device: torch.device | str) -> "Oracle":
+        """Networks and state statistics moved to ``device``; a later ``reinitialise`` builds there."""
+        if self.cpu_only and torch.device(device).type != "cpu":
+            raise ValueError(f"oracle {getattr(self, 'name', type(self).__name__)!r} runs on the CPU only: {self.cpu_only}")
+        self.device = torch.device(device)
+        self.obs_mean, self.obs_std = self.obs_mean.to(self.device), self.obs_std.to(self.device)
+        draws.move_modules(self.modules(), self.device)
+        return self
+
     def reinitialise(self) -> None:
-        """Fresh networks and optimisers (used when O3SRL's warm start is switched off)."""
+        """Fresh networks and optimisers (used when O3SRL's warm start is switched off), built on
+        the CPU from the generator's seed (the same weights on every device), then moved."""
         with seeded_init(self.generator):
             self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.hidden)
             twins = [TwinQ(self.obs_dim, self.act_dim, self.hidden) for _ in self.critic_names]
@@ -81,6 +95,8 @@ class Oracle:
         self.critic_targets = frozen_copy(self.critics)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=self.lr)
         self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=self.lr)
+        if self.device.type != "cpu":
+            self.to(self.device)
 
     def _build(self) -> None:
         """Networks beyond the actor and the twin critics."""
@@ -142,7 +158,7 @@ class TD3BCOracle(Oracle):
         sum_k w_k Q_k plus the BC term."""
         obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
         with torch.no_grad():
-            noise = torch.randn(batch.actions.shape, generator=self.generator) * self.policy_noise
+            noise = draws.normal(batch.actions.shape, self.generator, obs.device) * self.policy_noise
             next_act = (self.actor_target(next_obs) + noise.clamp(-self.noise_clip, self.noise_clip)).clamp(-1.0, 1.0)
             not_done = batch.not_done(self.time_limits)
             next_q = self.twins(next_obs, next_act, target=True)
@@ -162,7 +178,7 @@ class TD3BCOracle(Oracle):
             # TD3's actor follows Q1; a critic read another way (a cost critic's max) follows that rule.
             terms = {n: w * (q_pi[n][0] if self.read_twin[n] == "min" else self.twin_read(n, *q_pi[n]))
                      for n, w in actor_weights.items() if w != 0.0}
-            zero = torch.zeros(len(obs))
+            zero = torch.zeros(len(obs), device=obs.device)
             q = sum(terms.values(), zero)  # all weights zero: pure behaviour cloning
             scale = q if self.bc_critics is None else sum((terms[n] for n in self.bc_critics if n in terms), zero)
             lmbda = self.alpha / scale.abs().mean().detach().clamp_min(1e-6)
@@ -261,8 +277,8 @@ class IQLOracle(Oracle):
     def update(self, batch: Batch, signals: dict[str, torch.Tensor], actor_weights: dict[str, float]) -> dict[str, torch.Tensor]:
         obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
         not_done = batch.not_done(self.time_limits)
-        value_loss = torch.zeros(())
-        advantage = torch.zeros(len(obs))
+        value_loss = torch.zeros((), device=obs.device)
+        advantage = torch.zeros(len(obs), device=obs.device)
         with torch.no_grad():  # what the value and critic losses regress onto
             q_data = self.twins(obs, batch.actions, target=True)
             q_targets = {n: self.twin_target(n, *q_data[n]) for n in self.critic_names}

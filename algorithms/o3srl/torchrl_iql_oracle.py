@@ -70,6 +70,8 @@ class TorchRLIQLOracle(Oracle):
     """IQL through TorchRL's IQLLoss; see the module docstring."""
 
     name = "torchrl_iql"
+    cpu_only = ("its TorchRL loss modules are not moved with the networks; use oracle = 'iql' with "
+                "iql_actor = 'gaussian', the same update, on other devices")
     options = IQLOracle.options
 
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,

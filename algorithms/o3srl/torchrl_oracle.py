@@ -86,6 +86,8 @@ class TorchRLTD3BCOracle(Oracle):
     """TD3+BC through TorchRL's TD3BCLoss; see the module docstring."""
 
     name = "torchrl_td3bc"
+    cpu_only = ("TorchRL's loss draws its target noise from the global RNG of its device, which the "
+                "checkpoint does not hold; use oracle = 'td3bc', the same update, on other devices")
     options = TD3BCOracle.options
 
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,

@@ -25,8 +25,14 @@ def cmd_perf(args) -> int:
         raise UsageError(f"--sections: unknown section {unknown[0]!r}; choose from updates, peers, env, data, gemm")
     if args.blocks < 1 or not args.block_seconds > 0 or min(obs_dim, act_dim) < 1:
         raise UsageError("--blocks, --block-seconds and the --shape sizes must be positive")
+    from o3bench.bench.devices import DeviceUnavailable, resolve_device
+
+    try:
+        device = resolve_device(args.device, names)
+    except DeviceUnavailable as e:
+        raise UsageError(str(e)) from None
     result = perf.run(names, (obs_dim, act_dim), args.blocks, args.block_seconds, sections, args.task,
-                      args.d3rlpy_site, args.bf16)
+                      args.d3rlpy_site, args.bf16, device)
     print(perf.render(result), end="")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
@@ -50,5 +56,8 @@ def add_parser(sub) -> None:
     pf.add_argument("--task", default="BallCircle", help="the task of the env and data sections")
     pf.add_argument("--bf16", action="store_true", help="also time every algorithm's update under bf16 autocast "
                     "(NAME@bf16), against the float32 reference and its own float32 update")
+    pf.add_argument("--device", default="cpu", choices=("cpu", "cuda", "auto"),
+                    help="where the updates section runs, the reference loops with it (default cpu); on cuda its "
+                    "ratios divide wall-clock rates; the other sections time CPU work")
     pf.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     pf.set_defaults(func=cmd_perf)

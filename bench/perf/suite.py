@@ -4,7 +4,8 @@ rollout rate, side by side in one run; and the float32 and bfloat16 cost of one 
 layer, the ceiling of updates bound by their matrix products.
 
     o3bench perf [--algorithms o3srl,bc_all] [--shape 8x2] [--blocks 5] [--block-seconds 0.5]
-                 [--sections updates,peers,env,data,gemm] [--d3rlpy-site DIR] [--bf16] [--json FILE]
+                 [--sections updates,peers,env,data,gemm] [--d3rlpy-site DIR] [--bf16] [--device cpu|cuda|auto]
+                 [--json FILE]
 
 Updates run in alternating blocks (each entry in turn, about ``--block-seconds`` each, ``--blocks``
 rounds), so load from other processes hits every entry alike; a rate is the entry's steps over its
@@ -58,13 +59,13 @@ class ReferenceTD3BC:
     """
 
     def __init__(self, obs_dim: int, act_dim: int, critics: tuple[str, ...] = ("reward",), lam: float = 1.0,
-                 seed: int = 0, policy_noise: float = 0.2) -> None:
+                 seed: int = 0, policy_noise: float = 0.2, device: str = "cpu") -> None:
         torch.manual_seed(seed)
         self.critic_names, self.lam, self.policy_noise = critics, lam, policy_noise
-        self.actor = nn.Sequential(_mlp(obs_dim, act_dim), nn.Tanh())
+        self.actor = nn.Sequential(_mlp(obs_dim, act_dim), nn.Tanh()).to(device)
         self.actor_target = copy.deepcopy(self.actor)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=3e-4)
-        self.q = {n: (_mlp(obs_dim + act_dim, 1), _mlp(obs_dim + act_dim, 1)) for n in critics}
+        self.q = {n: (_mlp(obs_dim + act_dim, 1).to(device), _mlp(obs_dim + act_dim, 1).to(device)) for n in critics}
         self.q_target = {n: copy.deepcopy(pair) for n, pair in self.q.items()}
         self.q_opt = {n: torch.optim.Adam([*q1.parameters(), *q2.parameters()], lr=3e-4) for n, (q1, q2) in self.q.items()}
         self.updates = 0
@@ -113,8 +114,9 @@ class ReferenceTD3BC:
         return out
 
 
-def _reference_entry(critics: tuple[str, ...], obs_dim: int, act_dim: int) -> Callable[[Batch], object]:
-    ref = ReferenceTD3BC(obs_dim, act_dim, critics)
+def _reference_entry(critics: tuple[str, ...], obs_dim: int, act_dim: int,
+                     device: str = "cpu") -> Callable[[Batch], object]:
+    ref = ReferenceTD3BC(obs_dim, act_dim, critics, device=device)
     threshold = COST_LIMIT / 200
 
     def step(batch: Batch) -> object:
@@ -142,30 +144,45 @@ class Entry:
                 "batch_size": self.batch_size}
 
 
-def algorithm_entry(name: str, data: TransitionData, obs_dim: int, act_dim: int, episode_len: int) -> Entry:
+def algorithm_entry(name: str, data: TransitionData, obs_dim: int, act_dim: int, episode_len: int,
+                    device: str = "cpu") -> Entry:
+    """The algorithm's update at its default config, its networks and prepared data on ``device``
+    (the CPU: nothing moves, as in a cell)."""
     cls = algorithms.get(name)
     algo = cls(make_config(cls.Config, {"total_steps": 10**6}), TaskContext("perf", obs_dim, act_dim, episode_len,
                                                                           COST_LIMIT), 0)
     prepared = algo.prepare(data)  # e.g. CCAC's labelled copy, BC-Safe's filtered one
+    if torch.device(device).type != "cpu":
+        algo.to(device)
+        prepared = prepared.to(device)
     return Entry(name, algo.update, int(getattr(algo.config, "batch_size", BATCH)), prepared)
 
 
-def time_blocks(entries: list[Entry], data: TransitionData, blocks: int, block_seconds: float) -> None:
-    """Alternating blocks: a warm-up step sizes each entry's block to about ``block_seconds``."""
+def time_blocks(entries: list[Entry], data: TransitionData, blocks: int, block_seconds: float,
+                device: str = "cpu") -> None:
+    """Alternating blocks: a warm-up step sizes each entry's block to about ``block_seconds``. On a
+    device the clock stops once the block's queued work is done (``bench.devices.synchronize``)."""
+    from o3bench.bench.devices import step_boundary, synchronize
+
     gen = torch.Generator().manual_seed(0)
     block_steps = {}
     for e in entries:
         e.data = e.data or data
         e.step(e.data.sample(e.batch_size, gen))  # first call: lazy allocations, not timed
+        synchronize(device)
         t0 = time.perf_counter()
         e.step(e.data.sample(e.batch_size, gen))
+        synchronize(device)
         block_steps[e.name] = max(1, int(block_seconds / max(time.perf_counter() - t0, 1e-6)))
     for _ in range(blocks):
         for e in entries:
             batches = [e.data.sample(e.batch_size, gen) for _ in range(block_steps[e.name])]
+            synchronize(device)
             c0, t0 = time.process_time(), time.perf_counter()
             for b in batches:
                 e.step(b)
+                step_boundary(device)
+            synchronize(device)
             dt = time.perf_counter() - t0
             e.seconds += dt
             e.cpu_seconds += time.process_time() - c0
@@ -173,34 +190,39 @@ def time_blocks(entries: list[Entry], data: TransitionData, blocks: int, block_s
             e.block_rates.append(len(batches) / dt)
 
 
-def bf16_entry(entry: Entry) -> Entry:
+def bf16_entry(entry: Entry, device: str = "cpu") -> Entry:
     """The entry's update under bf16 autocast (``bench.devices.training_precision``), as ``NAME@bf16``."""
     from o3bench.bench.devices import training_precision
 
     def step(batch: Batch) -> object:
-        with training_precision("bf16"):
+        with training_precision("bf16", device):
             return entry.step(batch)
     return Entry(f"{entry.name}@bf16", step, entry.batch_size, entry.data)
 
 
 def measure_updates(names: list[str], obs_dim: int = 8, act_dim: int = 2, episode_len: int = 200, blocks: int = 5,
-                    block_seconds: float = 0.5, bf16: bool = False) -> dict:
+                    block_seconds: float = 0.5, bf16: bool = False, device: str = "cpu") -> dict:
     """Gradient steps/s of each named algorithm and of the reference loops, in one alternating run;
     with ``bf16`` also each algorithm's update under bf16 autocast (its own instance), set against
-    the float32 reference and against the float32 update of the same algorithm."""
+    the float32 reference and against the float32 update of the same algorithm.
+
+    ``device``: where every entry's networks and batches live, the reference loops' too. On the CPU
+    the ratios divide steps per CPU-second of this process; on a device they divide wall-clock
+    rates (``ratio_of``), since the device's work does not show in the process's CPU time."""
     torch.set_num_threads(1)
     data = common.random_data(20_000, obs_dim, act_dim, episode_len, cost_rate=0.02)
-    entries = [algorithm_entry(n, data, obs_dim, act_dim, episode_len) for n in names]
+    on_device = data.to(device) if torch.device(device).type != "cpu" else data
+    entries = [algorithm_entry(n, data, obs_dim, act_dim, episode_len, device) for n in names]
     if bf16:
-        entries += [bf16_entry(algorithm_entry(n, data, obs_dim, act_dim, episode_len)) for n in names]
+        entries += [bf16_entry(algorithm_entry(n, data, obs_dim, act_dim, episode_len, device), device) for n in names]
     refs = {"reference_td3bc": ("reward",), "reference_o3srl_td3bc": ("reward", "cost")}
-    entries += [Entry(r, _reference_entry(c, obs_dim, act_dim), BATCH) for r, c in refs.items()]
-    time_blocks(entries, data, blocks, block_seconds)
+    entries += [Entry(r, _reference_entry(c, obs_dim, act_dim, device), BATCH) for r, c in refs.items()]
+    time_blocks(entries, on_device, blocks, block_seconds, device)
     rates = {e.name: e.rate() for e in entries}
     ratios = {}
+    key = ratio_of(device)
     for n in names:
         ref = REFERENCE_OF.get(n, "reference_td3bc")
-        key = "steps_per_cpu_s"
         ratios[n] = {"against": ref, "ratio": rates[n][key] / rates[ref][key],
                      "same_update": n in REFERENCE_OF}
         if bf16:
@@ -208,7 +230,13 @@ def measure_updates(names: list[str], obs_dim: int = 8, act_dim: int = 2, episod
                                    "same_update": n in REFERENCE_OF,
                                    "over_float32": rates[f"{n}@bf16"][key] / rates[n][key]}
     return {"shape": {"obs_dim": obs_dim, "act_dim": act_dim, "episode_len": episode_len}, "rates": rates,
-            "ratios": ratios, "blocks": blocks, "block_seconds": block_seconds, "bf16": bf16}
+            "ratios": ratios, "blocks": blocks, "block_seconds": block_seconds, "bf16": bf16,
+            "device": str(torch.device(device)), "ratio_of": key}
+
+
+def ratio_of(device: str) -> str:
+    """The rate a ratio divides: steps per CPU-second on the CPU, wall-clock steps/s on a device."""
+    return "steps_per_cpu_s" if torch.device(device).type == "cpu" else "steps_per_s"
 
 
 def measure_peers(obs_dim: int = 8, act_dim: int = 2, blocks: int = 5, block_seconds: float = 0.5,
@@ -350,12 +378,15 @@ def measure_dataset(task: str = "BallCircle", episodes: int = 6, seed: int = 0) 
 
 def run(names: list[str] | None = None, shape: tuple[int, int] = (8, 2), blocks: int = 5, block_seconds: float = 0.5,
         sections: tuple[str, ...] = ("updates", "env", "data", "gemm"), task: str = "BallCircle",
-        d3rlpy_site: str | None = None, bf16: bool = False) -> dict:
-    """Every section asked for, with the machine line; what ``o3bench perf`` prints and ``--json`` writes."""
+        d3rlpy_site: str | None = None, bf16: bool = False, device: str = "cpu") -> dict:
+    """Every section asked for, with the machine line; what ``o3bench perf`` prints and ``--json`` writes.
+    ``device`` is where the updates section runs (the other sections time CPU work)."""
     out: dict = {"machine": common.machine(), "torch_threads": 1}
+    if torch.device(device).type == "cuda":
+        out["accelerator"] = f"{torch.cuda.get_device_name(device)} (CUDA {torch.version.cuda})"
     if "updates" in sections:
         out["updates"] = measure_updates(names or algorithms.names(), shape[0], shape[1], blocks=blocks,
-                                         block_seconds=block_seconds, bf16=bf16)
+                                         block_seconds=block_seconds, bf16=bf16, device=device)
     if "peers" in sections:
         out["peers"] = measure_peers(shape[0], shape[1], blocks, block_seconds, d3rlpy_site, bf16=bf16)
     if "env" in sections:
@@ -370,11 +401,15 @@ def run(names: list[str] | None = None, shape: tuple[int, int] = (8, 2), blocks:
 def render(result: dict) -> str:
     """The printed report: one line per entry, ratios against the reference of the same update."""
     lines = [f"machine: {result['machine']}, {result['torch_threads']} torch thread"]
+    if "accelerator" in result:
+        lines.append(f"accelerator: {result['accelerator']}")
     if "updates" in result:
         u = result["updates"]
-        lines.append(f"gradient steps, obs {u['shape']['obs_dim']} act {u['shape']['act_dim']}, "
+        where = u.get("device", "cpu")
+        per = "per CPU-s" if u.get("ratio_of", "steps_per_cpu_s") == "steps_per_cpu_s" else "wall-clock steps/s"
+        lines.append(f"gradient steps on {where}, obs {u['shape']['obs_dim']} act {u['shape']['act_dim']}, "
                      f"{u['blocks']} alternating blocks of ~{u['block_seconds']:g} s each:")
-        lines.append(f"  {'entry':24s} {'batch':>5s} {'steps/s':>9s} {'per CPU-s':>9s}  ratio (per CPU-s)")
+        lines.append(f"  {'entry':24s} {'batch':>5s} {'steps/s':>9s} {'per CPU-s':>9s}  ratio ({per})")
         for name, r in u["rates"].items():
             ratio = u["ratios"].get(name)
             how = ""
