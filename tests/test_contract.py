@@ -174,6 +174,16 @@ class NoiseFromTheDevice(BCAll):
         return self.check_finite(bc_loss=loss.detach())
 
 
+class MetricFromTheDeviceRNG(BCAll):
+    """Trains and acts as BC-All does, but reports a metric with noise from the global RNG of the
+    tensors' device: only the comparison of the device's update metrics with the CPU's sees it."""
+    name = "broken_device_metric"
+
+    def update(self, batch):
+        out = super().update(batch)
+        return {**out, "noisy": out["bc_loss"] + float(torch.rand((), device=batch.obs.device))}
+
+
 ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
 
 
@@ -194,6 +204,7 @@ ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
     (CPUTensorInUpdate, "device", {"device"}),
     (StatsLeftBehind, "device", {"device"}),
     (NoiseFromTheDevice, "device", {"device", "deterministic", "limit_agnostic", "save_restore"}),  # unseeded noise
+    (MetricFromTheDeviceRNG, "device", {"device", "deterministic", "save_restore"}),
 ])
 def test_a_broken_algorithm_fails_its_named_check(broken, fails, failed_checks):
     with pytest.raises(ContractError) as caught:

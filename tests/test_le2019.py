@@ -305,3 +305,33 @@ if __name__ == "__main__":  # rewrite the docs' blocks from the committed store
         text = path.read_text()
         pattern = re.compile(f"<!-- {marker} -->.*?<!-- /{marker} -->", re.S)
         path.write_text(pattern.sub(lambda m: f"<!-- {marker} -->\n{blocks[marker]}\n<!-- /{marker} -->", text))
+
+
+def test_a_whole_round_on_a_device_gives_the_cpu_rounds_estimates():
+    """The contract's device check runs three updates, short of a round's end, where FQE reads the
+    start states and the exponentiated gradient moves lambda. A whole round (both oracles, both
+    FQE phases, the gap) on the stand-in device gives the CPU's estimates and multipliers."""
+    from o3bench.testing import small_config, standin_available, standin_device, synthetic_data as contract_data
+
+    if standin_available() is not None:
+        pytest.skip(standin_available())
+    cls = algorithms.get("le2019")
+
+    def one_round(device=None):
+        algo = cls(small_config(cls, gap_best_response="oracle"), TaskContext("T", 6, 2, 50, 5.0), 0)
+        data = algo.prepare(contract_data())
+        if device is not None:
+            algo.to(device)
+            data = data.to(device)
+        sampler = torch.Generator().manual_seed(1)
+        for _ in range(algo.config.total_steps):
+            algo.update(data.sample(algo.config.batch_size, sampler))
+        return algo.round_log, algo.estimates, list(algo.weights)
+
+    cpu = one_round()
+    with standin_device() as device:
+        on_device = one_round(device)
+    assert len(cpu[0]) == 1 and len(on_device[0]) == 1  # the round ended on both
+    for key in ("fqe_reward", "fqe_cost", "gap", "lambda_next"):
+        assert on_device[0][0][key] == pytest.approx(cpu[0][0][key], rel=1e-3, abs=1e-4), key
+    assert on_device[2] == pytest.approx(cpu[2], rel=1e-3, abs=1e-4)
