@@ -4,11 +4,14 @@ estimated from measured rates, before any of it is spent. Nothing is built, trai
 A cell's estimate is its remaining gradient steps over a steps/s rate plus its evaluation episodes
 times seconds per episode. The rates come, in this order, from
 
-1. ``store``: finished records of the same algorithm, options and task (their ``run.steps_per_s``
-   and ``wall_seconds - train_seconds`` per episode), the median over those records;
-2. ``store, other task``: the same algorithm and options on another task (same caveat as the name);
+1. ``store``: finished records of the same algorithm, options, precision, device type and task
+   (their ``run.steps_per_s`` and ``wall_seconds - train_seconds`` per episode), the median over
+   those records;
+2. ``store, other task``: the same on another task (same caveat as the name);
 3. ``probe``: a few timed updates on random batches of the task's shapes and a few timed actions
-   on the task's environment, in this process, one thread (the probe's own seconds are printed).
+   on the task's environment, in this process, one thread, on the run's device (the probe's own
+   seconds are printed). On the CPU it reads the process's CPU time; on a device the wall clock,
+   once the device's queue is done (the device's work is not this process's CPU time).
 
 Training groups (cells sharing one model, ``bench.runner``) count their training once; the other
 cells of a group only evaluate. A partial checkpoint's step is read, so a resumed cell counts only
@@ -56,11 +59,23 @@ def checkpoint_step(path: Path) -> int:
         return 0
 
 
-def _stored_rates(records: list[dict], cell: Cell, algorithm_hash: str) -> Rates | None:
+def record_device(record: dict) -> str:
+    """The device type a record trained on (``run.device``; none: the CPU)."""
+    run = record.get("run") if isinstance(record.get("run"), dict) else {}
+    try:
+        return torch.device(run.get("device") or "cpu").type
+    except (RuntimeError, TypeError):  # a device string this torch does not know
+        return str(run.get("device"))
+
+
+def _stored_rates(records: list[dict], cell: Cell, algorithm_hash: str, device: str = "cpu") -> Rates | None:
+    kind = torch.device(device).type
+
     def pick(same_task: bool) -> list[dict]:
         return [r for r in records if r.get("algorithm") == cell.algorithm
                 and r.get("algorithm_config_hash") == algorithm_hash
                 and (r.get("setup") or {}).get("precision", "float32") == cell.precision  # bf16 steps cost less
+                and record_device(r) == kind  # a GPU's steps are not the CPU's
                 and (r.get("task") == cell.task) == same_task and isinstance(r.get("run"), dict)
                 and r["run"].get("steps_per_s") and r["run"].get("wall_seconds") is not None]
     for same_task, source in ((True, "store"), (False, "store, other task")):
@@ -80,13 +95,16 @@ def _algorithm_hash(cell: Cell) -> str:
     return config_hash(cell.resolved_config())
 
 
-def probe(cell: Cell, updates: int = 3, act_steps: int = 50) -> Rates:
-    """Time ``updates`` gradient steps on random batches and ``act_steps`` actions on the task's env."""
+def probe(cell: Cell, updates: int = 3, act_steps: int = 50, device: str = "cpu") -> Rates:
+    """Time ``updates`` gradient steps on random batches and ``act_steps`` actions on the task's env,
+    on ``device`` (its clock: ``_clock``)."""
     from o3bench import algorithms
     from o3bench import tasks
     from o3bench.algorithms.base import BudgetState
-    from o3bench.bench.devices import training_precision
+    from o3bench.bench.devices import step_boundary, training_precision
     from o3bench.bench.perf.common import random_data
+
+    clock = _clock(device)
 
     spec = tasks.get(cell.task)
     env = tasks.make(spec.id)
@@ -94,34 +112,54 @@ def probe(cell: Cell, updates: int = 3, act_steps: int = 50) -> Rates:
     cls = algorithms.get(cell.algorithm)
     algo = cls(cell.resolved_config(), cell.task_context(), cell.seed)
     data = algo.prepare(random_data(4096, obs_dim, act_dim, spec.episode_len, cell.seed, cost_rate=0.02))
+    if torch.device(device).type != "cpu":
+        algo.to(device)
+        data = data.to(device)
     batch_size = int(getattr(algo.config, "batch_size", 256))
     gen = torch.Generator().manual_seed(0)
-    with training_precision(cell.precision):
+    with training_precision(cell.precision, device):
         algo.update(data.sample(batch_size, gen))  # lazy allocations, not timed
-    t0 = time.process_time()
+    step_boundary(device)
+    t0 = clock()
     for _ in range(updates):
-        with training_precision(cell.precision):  # as the cell trains: a context per step
+        with training_precision(cell.precision, device):  # as the cell trains: a context per step
             algo.update(data.sample(batch_size, gen))
-    steps_per_s = updates / max(time.process_time() - t0, 1e-9)
+        step_boundary(device)
+    steps_per_s = updates / max(clock() - t0, 1e-9)
     low, high = env.action_space.low, env.action_space.high
     obs, _ = env.reset(seed=cell.seed)
     algo.begin_episode(0)
     budget = BudgetState(0, 0.0, float(cell.cost_limit), spec.episode_len)
-    t0 = time.process_time()
+    t0 = clock()
     for _ in range(act_steps):
         obs, _, terminated, truncated, info = env.step(np.clip(algo.act(obs, budget), low, high).astype(np.float32))
         budget.step += 1
         budget.cost_so_far += float(info["cost"])
         if terminated or truncated:
             obs, _ = env.reset()
-    per_step = (time.process_time() - t0) / act_steps
+    per_step = (clock() - t0) / act_steps
     env.close()
-    return Rates(steps_per_s, per_step * spec.episode_len, "probe")
+    return Rates(steps_per_s, per_step * spec.episode_len, "probe" if torch.device(device).type == "cpu"
+                 else f"probe on {torch.device(device).type}")
+
+
+def _clock(device: str):
+    """The probe's clock: the process's CPU time on the CPU; on a device the wall clock read once the
+    device's queue is done."""
+    if torch.device(device).type == "cpu":
+        return time.process_time
+    from o3bench.bench.devices import synchronize
+
+    def read() -> float:
+        synchronize(device)
+        return time.perf_counter()
+    return read
 
 
 def estimate(cells: list[Cell], store: Store, checkpoint_dir: str | Path, probe_missing: bool = True,
-             log=print) -> list[CellEstimate]:
-    """One estimate per cell still to run, in the order the runner would take them."""
+             log=print, device: str = "cpu") -> list[CellEstimate]:
+    """One estimate per cell still to run, in the order the runner would take them, at the rates of
+    ``device`` (the run's, ``bench.devices.resolve_device``)."""
     ckpt_dir = Path(checkpoint_dir)
     records = store.records()
     cache: dict[tuple, Rates | None] = {}
@@ -134,10 +172,10 @@ def estimate(cells: list[Cell], store: Store, checkpoint_dir: str | Path, probe_
                 out.append(CellEstimate(cell, 0, float("nan"), "invalid options"))
                 continue
             if rates_key not in cache:
-                rates = _stored_rates(records, cell, rates_key[1])
+                rates = _stored_rates(records, cell, rates_key[1], device)
                 if rates is None and probe_missing:
                     t0 = time.time()
-                    rates = probe(cell)
+                    rates = probe(cell, device=device)
                     log(f"o3bench run --dry-run: probed {cell.algorithm} on {cell.task} in {time.time() - t0:.1f}s")
                 cache[rates_key] = rates
             rates = cache[rates_key]

@@ -119,3 +119,40 @@ def test_the_probe_times_a_bf16_cell_in_bf16(monkeypatch):
     monkeypatch.setattr(devices, "training_precision", lambda p, device="cpu": asked.append(p) or contextlib.nullcontext())
     estimate.probe(Cell("bc_all", "BallRun", 10.0, 1, {"hidden": 16}, precision="bf16"), updates=2, act_steps=2)
     assert asked == ["bf16"] * 3  # the untimed first update and the two timed ones
+
+
+def test_a_cuda_run_is_not_estimated_from_cpu_records(store_copy, capsys, monkeypatch):
+    """A GPU's steps are not the CPU's: a --device cuda dry run reads only records trained on CUDA
+    (``run.device``), and a CPU dry run never reads those."""
+    from o3bench.bench import devices
+
+    monkeypatch.setattr(devices, "cuda_available", lambda: True)  # only the decision: nothing moves
+    args = ["run", "--dry-run", "--no-probe", "--store", str(store_copy), "--algorithms", "bc_all",
+            "--tasks", "BallRun", "--seeds", "40"]
+    assert cli.main(args + ["--device", "cuda"]) == 0
+    assert "no rate (--no-probe)" in capsys.readouterr().out  # the store holds CPU records only
+    with Store(store_copy) as s:  # the same cells as if trained on CUDA, 10x as fast, new seeds
+        for r in [r for r in s.records() if r["algorithm"] == "bc_all" and r["task"] == "BallRun"]:
+            s.put({**r, "seed": r["seed"] + 100, "run": {**r["run"], "device": "cuda:0",
+                                                          "steps_per_s": 10 * r["run"]["steps_per_s"]}})
+    cpu_rate, _ = _stored_rates(store_copy, "bc_all", "BallRun")
+    assert cli.main(args + ["--device", "cuda"]) == 0
+    cuda = _lines(capsys.readouterr().out)["bc_all/BallRun/k10/s40"]
+    assert cli.main(args) == 0
+    cpu = _lines(capsys.readouterr().out)["bc_all/BallRun/k10/s40"]
+    assert cuda[-2:] == ["(3", "records)"] and cpu[-2:] == ["(3", "records)"]
+    assert float(cuda[3]) < float(cpu[3])  # the CUDA records' rate, not the CPU's
+
+
+def test_the_probe_runs_on_the_run_device():
+    """On a device the probe trains there (the stand-in here) and names it."""
+    from o3bench.bench import estimate
+    from o3bench.bench.cell import Cell
+    from o3bench.testing import standin_available, standin_device
+
+    if standin_available() is not None:
+        pytest.skip(standin_available())
+    with standin_device() as device:
+        rates = estimate.probe(Cell("bc_all", "BallRun", 10.0, 1, {"hidden": 16}), updates=2, act_steps=2,
+                               device=str(device))
+    assert rates.source == "probe on lazy" and rates.steps_per_s > 0 and rates.episode_seconds > 0

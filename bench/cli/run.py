@@ -124,7 +124,7 @@ def cmd_run(args) -> int:
     store_path = output_path("--store", args.store)
     ckpt_dir = checkpoint_dir_for(args, store_path)
     if args.dry_run:
-        return _dry_run(cells, store_path, workers, probe=not args.no_probe, checkpoint_dir=ckpt_dir)
+        return _dry_run(cells, store_path, workers, probe=not args.no_probe, checkpoint_dir=ckpt_dir, device=device)
     t0 = time.time()
     with (_ray_session(ray_options, ckpt_dir) if ray_options else _no_session()) as ray, Store(store_path) as store:
         store.records(status=None)  # a damaged row is refused now, not after the grid
@@ -162,7 +162,7 @@ def _no_session():
     yield None
 
 
-def _dry_run(cells: list, store_path: Path, workers: int, probe: bool, checkpoint_dir: Path) -> int:
+def _dry_run(cells: list, store_path: Path, workers: int, probe: bool, checkpoint_dir: Path, device: str = "cpu") -> int:
     """List what a run would still do and its estimated CPU time; creates, builds and stores nothing."""
     import tempfile
 
@@ -171,10 +171,12 @@ def _dry_run(cells: list, store_path: Path, workers: int, probe: bool, checkpoin
 
     if store_path.exists():
         with Store(store_path, readonly=True) as store:
-            estimates = estimate.estimate(cells, store, checkpoint_dir, probe, log=lambda m: print(m, file=sys.stderr))
+            estimates = estimate.estimate(cells, store, checkpoint_dir, probe, log=lambda m: print(m, file=sys.stderr),
+                                          device=device)
     else:  # nothing stored yet: every cell is to run (an empty store in a scratch folder, not at --store)
         with tempfile.TemporaryDirectory() as tmp, Store(Path(tmp) / "empty.sqlite") as store:
-            estimates = estimate.estimate(cells, store, checkpoint_dir, probe, log=lambda m: print(m, file=sys.stderr))
+            estimates = estimate.estimate(cells, store, checkpoint_dir, probe, log=lambda m: print(m, file=sys.stderr),
+                                          device=device)
     print(f"o3bench run --dry-run: {len(cells)} cells, {len(cells) - len(estimates)} already in {store_path}")
     print(estimate.render(estimates, workers), end="")
     return 0
