@@ -21,6 +21,7 @@ seconds.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 from contextlib import contextmanager
@@ -361,21 +362,24 @@ def _close(a, b) -> float | None:
     return float(np.nanmax(np.abs(a - b))) if a.shape == b.shape else float("inf")
 
 
-def check_device(cls: type[Algorithm]) -> None:
+def check_device(cls: type[Algorithm], device: str | None = None) -> None:
     """An algorithm that declares a device besides the CPU (``devices``, e.g. cuda) trains and acts
     on one: on the stand-in device (``STANDIN_DEVICE``) every update's metrics and the actions,
     single and batched, are the CPU run's up to float rounding (every random draw is the CPU
     generator's, on any device), and its checkpoint, read on the CPU, acts as the device copy does.
     A CPU-only algorithm passes trivially; where this torch has no lazy backend the check cannot
-    run and passes (``standin_available`` says why)."""
-    if set(cls.devices) <= {"cpu"} or standin_available() is not None:
+    run and passes (``standin_available`` says why).
+
+    ``device``: run the same check on a real device instead ("cuda" on a GPU machine:
+    ``python -m o3bench.bench.perf.device_check``)."""
+    if set(cls.devices) <= {"cpu"} or (device is None and standin_available() is not None):
         return
     cpu, _, cpu_metrics = _trained(cls)
     states, budgets = _probe_states(), _budgets(8)
     cpu_actions = _actions(cpu, states, budgets)
     cpu.begin_episodes(list(range(len(states))))
     cpu_batch = np.asarray(cpu.act_batch(states, budgets))
-    with standin_device() as device:
+    with standin_device() if device is None else contextlib.nullcontext(torch.device(device)) as device:
         try:
             algo = cls(small_config(cls), _ctx(), 0)
             data = algo.prepare(synthetic_data())

@@ -169,3 +169,31 @@ def test_perf_on_cuda_without_one_is_refused(capsys, monkeypatch):
     monkeypatch.setattr(devices, "cuda_available", lambda: False)
     assert cli.main(["perf", "--algorithms", "bc_all", "--sections", "updates", "--device", "cuda"]) == 2
     assert "no CUDA device is available" in capsys.readouterr().err
+
+
+def test_the_device_check_passes_the_builtins_and_names_a_failure(tmp_path, capsys, monkeypatch):
+    """``python -m o3bench.bench.perf.device_check``, the one command for a GPU machine, on the
+    stand-in: a passing algorithm exits 0; one that leaves a tensor on the CPU exits 1 with its name
+    and reason."""
+    from o3bench.algorithms.bc import BCAll
+    from o3bench.bench.perf import device_check
+    from o3bench.testing import standin_available
+
+    if standin_available() is not None:
+        pytest.skip(standin_available())
+    out = tmp_path / "check.json"
+    assert device_check.main(["--device", "lazy", "--algorithms", "bc_all,bc_safe", "--no-perf", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["checks"] == {"bc_all": None, "bc_safe": None}
+    assert "2 of 2 algorithms pass" in capsys.readouterr().out
+    monkeypatch.setattr(BCAll, "move_tensors", lambda self, device: None)  # state statistics left behind
+    assert device_check.main(["--device", "lazy", "--algorithms", "bc_all", "--no-perf"]) == 1
+    text = capsys.readouterr().out
+    assert "0 of 1 algorithms pass" in text and "FAIL bc_all: contract check 'device'" in text
+
+
+def test_the_device_check_without_the_device_says_so(capsys, monkeypatch):
+    from o3bench.bench.perf import device_check
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert device_check.main(["--device", "cuda", "--no-perf"]) == 2
+    assert "no CUDA device is available" in capsys.readouterr().err
