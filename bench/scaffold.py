@@ -60,6 +60,7 @@ import torch
 import torch.nn.functional as F
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, doc
+from o3bench.algorithms.core import device
 from o3bench.algorithms.core.networks import DeterministicActor
 from o3bench.algorithms.core.sampling import Batch, TransitionData
 
@@ -80,6 +81,10 @@ class $cls(Algorithm):
     # False: the model does not depend on the cost limit, so the grid trains it once per
     # (task, seed) and evaluates it at every limit. Set True if training reads self.ctx.cost_limit.
     cost_limit_in_training = False
+    # Runs on CUDA too: `to` moves modules(); states come in through device.states and actions go
+    # out through device.to_numpy (noise, if any: device.normal with self.generator). The contract
+    # check "device" holds it to that on a stand-in device, without a GPU.
+    devices = ("cpu", "cuda")
 
     def prepare(self, data: TransitionData) -> TransitionData:
         keep = data.costs.cpu().numpy() <= self.config.max_step_cost
@@ -101,7 +106,7 @@ class $cls(Algorithm):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget: BudgetState | None = None) -> np.ndarray:
-        return self.actor(torch.as_tensor(np.asarray(obs, dtype=np.float32)).unsqueeze(0))[0].numpy()
+        return device.to_numpy(self.actor(device.states(obs, self.device).unsqueeze(0))[0])
 
     def modules(self) -> dict:
         return {"actor": self.actor, "opt": self.opt}
