@@ -138,17 +138,22 @@ class LimitLeaks(BCAll):
         return data
 
 
+def _bc_step(algo: BCAll, batch, obs: torch.Tensor, shift=0.0) -> dict:
+    """BC-All's step on states ``obs`` (the batch's, or altered), its prediction shifted by ``shift``."""
+    pred = algo.actor((obs - algo.obs_mean) / algo.obs_std) + shift
+    loss = torch.nn.functional.mse_loss(pred, batch.actions)
+    algo.opt.zero_grad(set_to_none=True)
+    loss.backward()
+    algo.opt.step()
+    return algo.check_finite(bc_loss=loss.detach())
+
+
 class CPUTensorInUpdate(BCAll):
     """Declares cuda but adds a tensor made on the CPU to its prediction: a CUDA run would fail."""
     name = "broken_cpu_tensor"
 
     def update(self, batch):
-        pred = self.actor((batch.obs - self.obs_mean) / self.obs_std) + torch.zeros(self.ctx.act_dim)
-        loss = torch.nn.functional.mse_loss(pred, batch.actions)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.opt.step()
-        return self.check_finite(bc_loss=loss.detach())
+        return _bc_step(self, batch, batch.obs, shift=torch.zeros(self.ctx.act_dim))
 
 
 class StatsLeftBehind(BCAll):
@@ -165,13 +170,7 @@ class NoiseFromTheDevice(BCAll):
     name = "broken_device_noise"
 
     def update(self, batch):
-        noisy = batch.obs + 0.1 * torch.randn(batch.obs.shape, device=batch.obs.device)
-        pred = self.actor((noisy - self.obs_mean) / self.obs_std)
-        loss = torch.nn.functional.mse_loss(pred, batch.actions)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.opt.step()
-        return self.check_finite(bc_loss=loss.detach())
+        return _bc_step(self, batch, batch.obs + 0.1 * torch.randn(batch.obs.shape, device=batch.obs.device))
 
 
 class MetricFromTheDeviceRNG(BCAll):
