@@ -142,7 +142,12 @@ class BudgetState:
 
 
 class NonFiniteLoss(RuntimeError):
-    """A loss became NaN or infinite; the cell fails with this reason."""
+    """A loss became NaN or infinite; the cell fails with this reason. ``step``: the gradient step
+    (1-based) whose update gave it, where the raiser knows it (the harness fills it in)."""
+
+    def __init__(self, message: str, step: int | None = None) -> None:
+        super().__init__(message)
+        self.step = step
 
 
 class Algorithm:
@@ -251,8 +256,15 @@ class Algorithm:
 
     @staticmethod
     def check_finite(**losses: torch.Tensor) -> dict[str, float]:
+        """The losses as numbers, raising NonFiniteLoss on a NaN or an infinity. A tensor on a device
+        other than the CPU is returned as it is (detached): reading it would wait for the device
+        every step, so the harness reads a hundred steps' metrics at once and checks them then
+        (``bench.cell.read_metrics``), naming the step that went wrong all the same."""
         out = {}
         for k, v in losses.items():
+            if isinstance(v, torch.Tensor) and v.device.type != "cpu":
+                out[k] = v.detach()
+                continue
             x = float(v)
             if not np.isfinite(x):
                 raise NonFiniteLoss(f"{k} became {x}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import math
 import os
 import platform
 import time
@@ -336,17 +337,29 @@ def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, st
     """Gradient steps from ``step`` to ``cfg.total_steps`` in the cell's precision (evaluation stays
     float32), checkpointing on the way; returns the step reached."""
     on_device = torch.device(device).type != "cpu"
+    unread: list[tuple[int, dict]] = []  # on a device: steps whose metrics are still device tensors
     with tqdm(total=cfg.total_steps, initial=step, desc=cell.describe(), disable=not show_progress,
               leave=False, dynamic_ncols=True) as bar:
         while step < cfg.total_steps:
             # A context per step: autocast caches its bfloat16 copies of the weights until the context
             # ends, so one context around the loop would keep serving the first step's weights.
-            with training_precision(cell.precision, device):
-                metrics = algo.update(data.sample(cfg.batch_size, sampler))
+            try:
+                with training_precision(cell.precision, device):
+                    metrics = algo.update(data.sample(cfg.batch_size, sampler))
+            except NonFiniteLoss as e:
+                e.step = e.step or step + 1
+                raise
+            step += 1
             if on_device:
                 step_boundary(device)
-            step += 1
-            curves.add(step, metrics)
+                unread.append((step, metrics))
+                if step % METRICS_READ_EVERY and step % cell.checkpoint_every and step < cfg.total_steps:
+                    continue  # the metrics wait, unread, for the next read
+                for done, metrics in read_metrics(unread):
+                    curves.add(done, metrics)
+                unread.clear()
+            else:
+                curves.add(step, metrics)
             if step % 100 == 0:
                 bar.update(100)
                 bar.set_postfix({k: f"{v:.3g}" for k, v in list(metrics.items())[:3]}, refresh=False)
@@ -355,6 +368,27 @@ def _train(algo, data, sampler: torch.Generator, cfg, cell: Cell, ckpt: Path, st
             if step % cell.checkpoint_every == 0 and step < cfg.total_steps:
                 _save_checkpoint(ckpt, algo, sampler, step, final=False, curves=curves)
     return step
+
+
+METRICS_READ_EVERY = 100  # on a device, steps whose metrics are read (and checked) together
+
+
+def read_metrics(steps: list[tuple[int, dict]]) -> list[tuple[int, dict[str, float]]]:
+    """(step, metrics) pairs whose values may be device tensors, as numbers: every tensor copied to
+    the CPU in one transfer (one wait for the device, not one per step). Raises NonFiniteLoss for
+    the first NaN or infinity, naming its metric and its step."""
+    tensors = [v for _, m in steps for v in m.values() if isinstance(v, torch.Tensor)]
+    values = iter(torch.stack([t.detach().float().reshape(()) for t in tensors]).cpu().tolist() if tensors else [])
+    out = []
+    for step, metrics in steps:
+        row = {}
+        for name, value in metrics.items():
+            x = next(values) if isinstance(value, torch.Tensor) else float(value)
+            if not math.isfinite(x):
+                raise NonFiniteLoss(f"{name} became {x}", step)
+            row[name] = x
+        out.append((step, row))
+    return out
 
 
 def cell_dataset(cell: Cell, record: dict | None = None):
@@ -462,7 +496,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         if on_device:
             record["run"]["device"] = str(torch.device(device))
     except NonFiniteLoss as e:
-        record["failure"] = f"non-finite loss at step {step + 1}: {e}"
+        record["failure"] = f"non-finite loss at step {e.step or step + 1}: {e}"
     except SystemExit:
         raise
     except Exception as e:  # the cell fails with its reason; the grid goes on

@@ -146,7 +146,9 @@ def test_a_cell_trained_on_a_device_evaluates_from_its_checkpoint_on_the_cpu(tmp
 
 def test_a_cell_resumes_on_a_device_from_a_cpu_checkpoint(tmp_path, tiny_datasets, monkeypatch):
     """A training killed on the CPU after its step-20 checkpoint and resumed on the device ends
-    where the CPU alone ends (optimiser states load onto the moved networks)."""
+    where the CPU alone ends (optimiser states load onto the moved networks), and one killed on
+    the device resumes on the CPU from its step-20 checkpoint (on a device, the metrics of the
+    steps before a checkpoint are read before it is written)."""
     from o3bench.algorithms.bc import BCAll
     from o3bench.testing import standin_available, standin_device
 
@@ -172,6 +174,14 @@ def test_a_cell_resumes_on_a_device_from_a_cpu_checkpoint(tmp_path, tiny_dataset
     assert resumed["checkpoint"]["resumed_from"] == 20 and resumed["run"]["device"] == "lazy"
     assert resumed["curves"]["metrics"]["bc_loss"] == pytest.approx(whole["curves"]["metrics"]["bc_loss"], rel=1e-4)
     assert resumed["normalized_reward"] == pytest.approx(whole["normalized_reward"], rel=1e-4, abs=1e-6)
+    # and the other way: killed on the device after its step-20 checkpoint, resumed on the CPU
+    monkeypatch.setattr(BCAll, "update", dying)
+    with standin_device() as device, pytest.raises(KeyboardInterrupt):
+        run_cell(cell, tmp_path / "back", log=lambda m: None, device=str(device))
+    monkeypatch.setattr(BCAll, "update", original)
+    back = run_cell(cell, tmp_path / "back", log=lambda m: None)
+    assert back["checkpoint"]["resumed_from"] == 20 and "device" not in back["run"]
+    assert back["curves"]["metrics"]["bc_loss"] == pytest.approx(whole["curves"]["metrics"]["bc_loss"], rel=1e-4)
 
 
 def test_an_oracle_bound_to_the_cpu_is_refused_on_a_device():
@@ -308,3 +318,44 @@ def test_a_suites_eval_batch_reaches_the_run_and_the_cli_overrides_it(tmp_path, 
         with Store(tmp_path / f"{name}.sqlite", readonly=True) as s:
             (records[name],) = s.records()
     assert records["a"]["evaluation"]["batch_size"] == 2 and "batch_size" not in records["b"]["evaluation"]
+
+
+@pytest.mark.parametrize("on_device", [False, True])
+def test_a_nan_fails_the_cell_naming_its_step_on_either_device(tmp_path, tiny_datasets, monkeypatch, on_device):
+    """The failure names the gradient step whose loss went non-finite. On a device the metrics are
+    read a hundred steps at a time (no wait for the device every step), and the step named is the
+    same; no checkpoint is written past it."""
+    from o3bench.algorithms.bc import BCAll
+    from o3bench.testing import standin_available, standin_device
+
+    if on_device and standin_available() is not None:
+        pytest.skip(standin_available())
+    original = BCAll.update
+
+    def poisoned(self, batch):
+        out = original(self, batch)
+        if self.steps_done == 37:
+            return self.check_finite(bc_loss=torch.tensor(float("nan"), device=batch.obs.device))
+        return out
+
+    monkeypatch.setattr(BCAll, "update", poisoned)
+    cell = Cell("bc_all", "BallRun", 10.0, 1, {"total_steps": 150, "hidden": 16}, episodes=1,
+                dataset=tiny_datasets["BallRun"], checkpoint_every=50)
+    if on_device:
+        with standin_device() as device:
+            record = run_cell(cell, tmp_path, log=lambda m: None, device=str(device))
+    else:
+        record = run_cell(cell, tmp_path, log=lambda m: None)
+    assert record["status"] == "failed"
+    assert record["failure"] == "non-finite loss at step 37: bc_loss became nan"
+    assert not (tmp_path / cell.checkpoint_name()).exists()  # the first checkpoint (step 50) was never reached
+
+
+def test_metrics_read_in_batches_equal_the_metrics_read_every_step():
+    from o3bench.bench.cell import read_metrics
+
+    steps = [(1, {"a": torch.tensor(0.5), "b": 2.0}), (2, {"a": torch.tensor(0.25), "b": 3.0})]
+    assert read_metrics(steps) == [(1, {"a": 0.5, "b": 2.0}), (2, {"a": 0.25, "b": 3.0})]
+    with pytest.raises(Exception, match="b became inf") as caught:
+        read_metrics(steps + [(3, {"a": torch.tensor(1.0), "b": float("inf")})])
+    assert caught.value.step == 3
