@@ -55,7 +55,7 @@ import torch
 from torch import nn
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, doc
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, check_time_limits, cost_threshold
 from o3bench.algorithms.core.candidates import sample_candidates
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, reduce_heads, set_requires_grad, soft_update_
@@ -233,19 +233,19 @@ class BCQLag(Algorithm):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
-        x = draws.states(obs, self.device).unsqueeze(0)
-        return draws.to_numpy(self.actor(x, self.vae.decode(x, generator=self.eval_generator))[0])
+        x = on_device.states(obs, self.device).unsqueeze(0)
+        return on_device.to_numpy(self.actor(x, self.vae.decode(x, generator=self.eval_generator))[0])
 
     def begin_episodes(self, episode_seeds) -> None:
         self.row_generators = [torch.Generator().manual_seed(int(s)) for s in episode_seeds]
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = draws.states(obs, self.device)
+        x = on_device.states(obs, self.device)
         rows = range(len(x)) if rows is None else rows
         # Each episode's latent from its own generator, as act draws it: one (1, latent) draw per step.
         z = torch.cat([self.vae.sample_latent(1, self.row_generators[i]) for i in rows])
-        return draws.to_numpy(self.actor(x, self.vae.decode(x, z)))
+        return on_device.to_numpy(self.actor(x, self.vae.decode(x, z)))
 
     def modules(self) -> dict:
         return {"vae": self.vae, "actor": self.actor, "actor_target": self.actor_target, "critic": self.critic,

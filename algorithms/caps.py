@@ -79,7 +79,7 @@ import torch
 from torch import nn
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, doc
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import check_time_limits, cost_threshold
 from o3bench.algorithms.core.ensemble import CriticEnsemble, ValueEnsemble, frozen_copy, set_requires_grad, soft_update_
 from o3bench.algorithms.core.sampling import Batch, TransitionData
@@ -197,7 +197,7 @@ class MultiHeadSquashedGaussianActor(nn.Module):
         """Reparameterised a_k ~ π_k(s) for every head, (H, B, |A|), and log π_k(a_k|s), (H, B)."""
         mean, log_std = self._mean_log_std(obs)
         std = log_std.exp()
-        u = mean + std * draws.normal(mean.shape, generator, mean.device)
+        u = mean + std * on_device.normal(mean.shape, generator, mean.device)
         log_prob = torch.distributions.Normal(mean, std).log_prob(u).sum(-1)
         # log|d tanh(u)/du| = 2(log 2 − u − softplus(−2u)), the numerically stable form.
         log_prob = log_prob - (2.0 * (math.log(2.0) - u - nn.functional.softplus(-2.0 * u))).sum(-1)
@@ -319,7 +319,7 @@ class _PolicySwitching(Algorithm):
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget: BudgetState | None = None) -> np.ndarray:
         # The switch reads a few numbers per state: it runs on the CPU whatever the networks' device.
-        actions, q_reward, cost = (t.cpu() for t in self.head_estimates(draws.states(obs, self.device)))
+        actions, q_reward, cost = (t.cpu() for t in self.head_estimates(on_device.states(obs, self.device)))
         b = math.inf if budget is None else self.per_step_budget(budget)
         k = select_head(q_reward, cost, b)
         self.head_choices[k] += 1
@@ -329,7 +329,7 @@ class _PolicySwitching(Algorithm):
     def act_batch(self, obs: np.ndarray, budgets: Sequence[BudgetState], rows=None) -> np.ndarray:
         """``act`` for N states at once: every head's action and estimates in one forward, the
         switch per row on that row's budget."""
-        actions, q_reward, cost = (t.cpu() for t in self.head_estimates_batch(draws.states(obs, self.device)))
+        actions, q_reward, cost = (t.cpu() for t in self.head_estimates_batch(on_device.states(obs, self.device)))
         out = np.empty((len(actions), actions.shape[-1]), dtype=np.float32)
         for i, budget in enumerate(budgets):
             b = math.inf if budget is None else self.per_step_budget(budget)
@@ -343,8 +343,6 @@ class _PolicySwitching(Algorithm):
 
     def move_tensors(self, device: torch.device) -> None:
         self.mix = self.mix.to(device)
-        if hasattr(self, "betas"):
-            self.betas = self.betas.to(device)
 
     def report(self) -> dict:
         total = sum(self.head_choices)
@@ -377,6 +375,10 @@ class CAPS(_PolicySwitching):
         self.betas = torch.tensor([cfg.beta, cfg.beta_cost])
         self._init_switch()
         return data
+
+    def move_tensors(self, device: torch.device) -> None:
+        super().move_tensors(device)
+        self.betas = self.betas.to(device)
 
     def actor_lr(self, step: int) -> float:
         """IQL's cosine schedule over the training run (or constant)."""

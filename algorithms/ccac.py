@@ -87,7 +87,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, BudgetState, doc
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, cost_threshold
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
 from o3bench.algorithms.core.networks import SquashedGaussianActor, mlp
@@ -264,7 +264,7 @@ class CCAC(Algorithm):
         """The κ each row is compared with: OSRL's batch[0] for all, or a random permutation of the batch."""
         if self.config.classifier_reference == "first":
             return kappa[:1].expand_as(kappa)
-        return kappa[draws.permutation(kappa.shape[0], self.generator, kappa.device)]
+        return kappa[on_device.permutation(kappa.shape[0], self.generator, kappa.device)]
 
     @torch.no_grad()
     def targets(self, batch: Batch) -> torch.Tensor:
@@ -349,15 +349,15 @@ class CCAC(Algorithm):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget: BudgetState | None = None) -> np.ndarray:
-        x = draws.states(obs, self.device).unsqueeze(0)
-        k = self._norm(draws.states([self.remaining_budget(budget)], self.device))
-        return draws.to_numpy(self.actor(torch.cat([x, k], -1), deterministic=True)[0])
+        x = on_device.states(obs, self.device).unsqueeze(0)
+        k = self._norm(on_device.states([self.remaining_budget(budget)], self.device))
+        return on_device.to_numpy(self.actor(torch.cat([x, k], -1), deterministic=True)[0])
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets: Sequence[BudgetState], rows=None) -> np.ndarray:
-        x = draws.states(obs, self.device)
-        k = self._norm(draws.states([self.remaining_budget(b) for b in budgets], self.device))
-        return draws.to_numpy(self.actor(torch.cat([x, k], -1), deterministic=True))
+        x = on_device.states(obs, self.device)
+        k = self._norm(on_device.states([self.remaining_budget(b) for b in budgets], self.device))
+        return on_device.to_numpy(self.actor(torch.cat([x, k], -1), deterministic=True))
 
     def modules(self) -> dict:
         return {"actor": self.actor, "critic": self.critic, "critic_target": self.critic_target, "cvae": self.cvae,
@@ -374,7 +374,7 @@ class CCAC(Algorithm):
 
     @torch.no_grad()
     def multipliers_at(self, kappas) -> dict[str, list[float]]:
-        k = draws.states(kappas, self.device)
+        k = on_device.states(kappas, self.device)
         lam = self.log_multipliers(k).exp().cpu()
         return {"kappa": [float(x) for x in k.cpu()], "lambda1": lam[0].tolist(), "lambda3": lam[1].tolist()}
 

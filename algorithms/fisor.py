@@ -77,7 +77,7 @@ import torch
 from torch import nn
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, doc
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.candidates import Candidates
 from o3bench.algorithms.core.diffusion import SCHEDULES, NoiseMLPResNet, NoiseSchedule, ddpm_sample
@@ -289,7 +289,7 @@ class FISOR(Algorithm):
                 v, v_h = self._state_values(obs_k)
                 weights = actor_weights(q, v, q_h, v_h, cfg)
             steps = self.schedule.sample_steps(per, gen)
-            noise = draws.normal(act_k.shape, gen, act_k.device)
+            noise = on_device.normal(act_k.shape, gen, act_k.device)
             eps = self.actor(obs_k, self.schedule.noisy(act_k, steps, noise), steps, gen)
             actor_loss = ((eps - noise).square().sum(-1) * weights).mean()
             for group in self.actor_opt.param_groups:
@@ -347,16 +347,16 @@ class FISOR(Algorithm):
         return cand.argbest(-q_h)
 
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
-        x = draws.states(obs, self.device).unsqueeze(0)
-        return draws.to_numpy(self.select_actions(x, self.eval_generator)[0])
+        x = on_device.states(obs, self.device).unsqueeze(0)
+        return on_device.to_numpy(self.select_actions(x, self.eval_generator)[0])
 
     def begin_episodes(self, episode_seeds) -> None:
         self.row_generators = [torch.Generator().manual_seed(int(s)) for s in episode_seeds]
 
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = draws.states(obs, self.device)
+        x = on_device.states(obs, self.device)
         rows = range(len(x)) if rows is None else rows
-        return draws.to_numpy(self.select_actions(x, [self.row_generators[i] for i in rows]))
+        return on_device.to_numpy(self.select_actions(x, [self.row_generators[i] for i in rows]))
 
     def move_tensors(self, device: torch.device) -> None:
         self.schedule.to(device)

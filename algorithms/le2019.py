@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
 from o3bench.algorithms.core.fqe import FittedQEvaluation
 from o3bench.algorithms.core.mixture import PolicyMixture
@@ -298,16 +298,16 @@ class Le2019(Algorithm):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
-        x = self.oracle.normalise(draws.states(obs, self.device).unsqueeze(0))
+        x = self.oracle.normalise(on_device.states(obs, self.device).unsqueeze(0))
         member = getattr(self, "episode_member", None)
-        return draws.to_numpy(self._policy().act(x, [0 if member is None else member])[0])
+        return on_device.to_numpy(self._policy().act(x, [0 if member is None else member])[0])
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = self.oracle.normalise(draws.states(obs, self.device))
+        x = self.oracle.normalise(on_device.states(obs, self.device))
         members = getattr(self, "row_members", None) or [0] * len(x)
         rows = list(range(len(x))) if rows is None else list(rows)
-        return draws.to_numpy(self._policy().act(x, [members[i] for i in rows]))
+        return on_device.to_numpy(self._policy().act(x, [members[i] for i in rows]))
 
     def move_tensors(self, device: torch.device) -> None:
         for learner in (self.oracle, self.fqe, self.gap_oracle, getattr(self, "gap_fqe", None)):

@@ -1,9 +1,9 @@
 """Tensors on the networks' device: random draws, states in and actions out.
 
 Every random draw of an algorithm comes from a CPU ``torch.Generator`` (the cell's, checkpointed
-with it) and is then moved to the device the networks live on. A draw is so the same numbers on
-every device, a CUDA run draws the noise a CPU run draws, and on the CPU the move is the identity
-(the numbers of a CPU run are those of a draw without it).
+with it) and is then moved to the device the networks live on. So a seed gives the same numbers
+on every device: a CUDA run draws the noise a CPU run draws. On the CPU the move does nothing, and
+a CPU run's numbers are those of a plain draw.
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 
 SCHEDULES = ("vp", "cosine", "linear")
 
@@ -81,7 +81,7 @@ class NoiseSchedule:
 
     def sample_steps(self, n: int, generator: torch.Generator) -> torch.Tensor:
         """n step indices uniform on 0 … T − 1."""
-        return draws.integers(self.steps, (n,), generator, self.alpha_hats.device)
+        return on_device.integers(self.steps, (n,), generator, self.alpha_hats.device)
 
     def noisy(self, a0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """a_t = √ᾱ_t a_0 + √(1 − ᾱ_t) ε (t a (B,) tensor of step indices)."""
@@ -94,9 +94,9 @@ def _normal(shape: tuple[int, int], generator: torch.Generator | Sequence[torch.
     """Standard normal noise of ``shape``; with k generators the rows are k equal blocks, block i
     drawn from generator i (what each would draw for its block alone)."""
     if isinstance(generator, torch.Generator):
-        return draws.normal(shape, generator, device)
+        return on_device.normal(shape, generator, device)
     rows = shape[0] // len(generator)
-    return torch.cat([draws.normal((rows, *shape[1:]), g, device) for g in generator])
+    return torch.cat([on_device.normal((rows, *shape[1:]), g, device) for g in generator])
 
 
 @torch.no_grad()
@@ -132,7 +132,7 @@ def dropout(x: torch.Tensor, p: float, generator: torch.Generator | None) -> tor
     """Inverted dropout whose mask comes from ``generator`` (identity when p = 0 or no generator)."""
     if p <= 0.0 or generator is None:
         return x
-    keep = draws.uniform(x.shape, generator, x.device) >= p
+    keep = on_device.uniform(x.shape, generator, x.device) >= p
     return x * keep / (1.0 - p)
 
 

@@ -16,7 +16,7 @@ from typing import Callable
 
 import torch
 
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, soft_update_
 from o3bench.algorithms.core.networks import seeded_init
@@ -47,7 +47,7 @@ class FittedQEvaluation:
         """Heads and state statistics moved to ``device``; a later ``reinitialise`` builds there."""
         self.device = torch.device(device)
         self.obs_mean, self.obs_std = self.obs_mean.to(self.device), self.obs_std.to(self.device)
-        draws.move_modules(self.modules(), self.device)
+        on_device.move_modules(self.modules(), self.device)
         return self
 
     def reinitialise(self) -> None:

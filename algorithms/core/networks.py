@@ -8,7 +8,7 @@ from contextlib import contextmanager
 import torch
 from torch import nn
 
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 
 
 @contextmanager
@@ -81,4 +81,4 @@ class SquashedGaussianActor(nn.Module):
         if deterministic:
             return self.max_action * torch.tanh(mu)
         std = log_std.clamp(*self.log_std_range).exp()
-        return self.max_action * torch.tanh(mu + std * draws.normal(mu.shape, generator, mu.device))
+        return self.max_action * torch.tanh(mu + std * on_device.normal(mu.shape, generator, mu.device))

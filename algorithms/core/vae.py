@@ -16,7 +16,7 @@ c = the normalised budget κ): encoder (x, c) -> z, decoder (z, c) -> x, the sam
 clamp and loss; samples drawn from the prior are clamped to the data's range ``[low, high]``.
 
 All noise comes from an explicit ``torch.Generator``, so training and evaluation are reproducible
-and a checkpoint (which stores the generator) resumes the same draws.
+and a checkpoint (which stores the generator) resumes the same on_device.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 
 
 class VAE(nn.Module):
@@ -49,7 +49,7 @@ class VAE(nn.Module):
 
     def sample_latent(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """n latents from N(0, I) clipped to ±latent_clip."""
-        return draws.normal((n, self.latent_dim), generator, self.mean.weight.device).clamp_(-self.latent_clip, self.latent_clip)
+        return on_device.normal((n, self.latent_dim), generator, self.mean.weight.device).clamp_(-self.latent_clip, self.latent_clip)
 
     def decode(self, obs: torch.Tensor, z: torch.Tensor | None = None,
                generator: torch.Generator | None = None) -> torch.Tensor:
@@ -62,7 +62,7 @@ class VAE(nn.Module):
                 generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Reconstruction through a reparameterised posterior sample: (recon, mean, std)."""
         mean, std = self.encode(obs, act)
-        z = mean + std * draws.normal(std.shape, generator, std.device)
+        z = mean + std * on_device.normal(std.shape, generator, std.device)
         return self.decode(obs, z), mean, std
 
     def loss(self, obs: torch.Tensor, act: torch.Tensor, kl_weight: float = 0.5,
@@ -105,7 +105,7 @@ class CVAE(nn.Module):
         return self.mean(h), self.log_std(h).clamp(-4.0, 15.0).exp()
 
     def sample_latent(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        return draws.normal((n, self.latent_dim), generator, self.mean.weight.device).clamp_(-self.latent_clip, self.latent_clip)
+        return on_device.normal((n, self.latent_dim), generator, self.mean.weight.device).clamp_(-self.latent_clip, self.latent_clip)
 
     def decode(self, cond: torch.Tensor, z: torch.Tensor | None = None, generator: torch.Generator | None = None,
                clamp: bool = True) -> torch.Tensor:
@@ -119,7 +119,7 @@ class CVAE(nn.Module):
              generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(total, reconstruction MSE, KL, reconstruction) with total = recon + kl_weight·KL."""
         mean, std = self.encode(x, cond)
-        z = mean + std * draws.normal(std.shape, generator, std.device)
+        z = mean + std * on_device.normal(std.shape, generator, std.device)
         recon = self.decode(cond, z, clamp=False)
         recon_loss = F.mse_loss(recon, x)
         kl = -0.5 * (1.0 + 2.0 * std.log() - mean.pow(2) - std.pow(2)).mean()

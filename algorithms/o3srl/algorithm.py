@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from o3bench.algorithms.base import Algorithm, BaseConfig, TaskContext, doc
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import THRESHOLD_MAPPINGS, TIME_LIMITS, CostThreshold, cost_threshold, horizon_discount
 from o3bench.algorithms.o3srl.exp3 import Exp3, theory_eta
 from o3bench.algorithms.core.mixture import member_for_episode
@@ -386,8 +386,8 @@ class O3SRL(Algorithm):
     @torch.no_grad()
     def act(self, obs: np.ndarray, budget=None) -> np.ndarray:
         net = self._deployed if self._deployed is not None else self.oracle.actor
-        x = self.oracle.normalise(draws.states(obs, self.device).unsqueeze(0))
-        return draws.to_numpy(net(x)[0])
+        x = self.oracle.normalise(on_device.states(obs, self.device).unsqueeze(0))
+        return on_device.to_numpy(net(x)[0])
 
     def begin_episodes(self, episode_seeds) -> None:
         """A mixture member per row, drawn from its episode's seed as ``begin_episode`` draws it."""
@@ -406,18 +406,18 @@ class O3SRL(Algorithm):
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, budgets=None, rows=None) -> np.ndarray:
-        x = self.oracle.normalise(draws.states(obs, self.device))
+        x = self.oracle.normalise(on_device.states(obs, self.device))
         members = getattr(self, "row_members", None)
         if members is None:
             net = self._deployed if self._deployed is not None else self.oracle.actor
-            return draws.to_numpy(net(x))
+            return on_device.to_numpy(net(x))
         rows = list(range(len(x))) if rows is None else list(rows)
         row_member = np.asarray([members[i] for i in rows])
         out = torch.empty(len(x), self.ctx.act_dim, device=x.device)
         for m in np.unique(row_member):  # one forward per mixture member present in the batch
             sel = torch.as_tensor(np.flatnonzero(row_member == m), device=x.device)
             out[sel] = self._member_net(int(m))(x[sel])
-        return draws.to_numpy(out)
+        return on_device.to_numpy(out)
 
     def move_tensors(self, device: torch.device) -> None:
         self.oracle.to(device)

@@ -14,7 +14,7 @@ import importlib
 import torch
 import torch.nn.functional as F
 
-from o3bench.algorithms.core import device as draws
+from o3bench.algorithms.core import device as on_device
 from o3bench.algorithms.core.budget import check_time_limits
 from o3bench.algorithms.core.ensemble import CriticEnsemble, frozen_copy, set_requires_grad, soft_update_
 from o3bench.algorithms.core.networks import DeterministicActor, TwinQ, mlp, seeded_init
@@ -80,7 +80,7 @@ class Oracle:
             raise ValueError(f"oracle {getattr(self, 'name', type(self).__name__)!r} runs on the CPU only: {self.cpu_only}")
         self.device = torch.device(device)
         self.obs_mean, self.obs_std = self.obs_mean.to(self.device), self.obs_std.to(self.device)
-        draws.move_modules(self.modules(), self.device)
+        on_device.move_modules(self.modules(), self.device)
         return self
 
     def reinitialise(self) -> None:
@@ -158,7 +158,7 @@ class TD3BCOracle(Oracle):
         sum_k w_k Q_k plus the BC term."""
         obs, next_obs = self.normalise(batch.obs), self.normalise(batch.next_obs)
         with torch.no_grad():
-            noise = draws.normal(batch.actions.shape, self.generator, obs.device) * self.policy_noise
+            noise = on_device.normal(batch.actions.shape, self.generator, obs.device) * self.policy_noise
             next_act = (self.actor_target(next_obs) + noise.clamp(-self.noise_clip, self.noise_clip)).clamp(-1.0, 1.0)
             not_done = batch.not_done(self.time_limits)
             next_q = self.twins(next_obs, next_act, target=True)
