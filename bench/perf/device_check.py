@@ -7,8 +7,9 @@ bf16, with the wall-clock ratios to the reference loops.
                                               [--block-seconds 0.5] [--no-perf] [--json FILE]
 
 It exits 1 if an algorithm fails the check (its message is printed), 2 if the device is missing.
-Without a GPU, ``--device lazy`` runs it on the test suite's stand-in device (docs/testing.md,
-"Devices"); the perf figures of the stand-in are no speed figures.
+Without a GPU, ``--device lazy`` runs the check on the test suite's stand-in device (docs/testing.md,
+"Devices") and skips the perf part: the stand-in's rates are no speed figures, and its recorded
+graphs of the full-size updates grow past 14 GiB.
 """
 
 from __future__ import annotations
@@ -95,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"device_check: {standin_available()}", file=sys.stderr)
             return 2
         with standin_device():
-            result = run(names, args.device, args.blocks, args.block_seconds, not args.no_perf)
+            result = run(names, args.device, perf=False)
     else:
         result = run(names, args.device, args.blocks, args.block_seconds, not args.no_perf)
     print(render(result), end="")
