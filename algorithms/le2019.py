@@ -184,7 +184,7 @@ class Le2019(Algorithm):
         self.members: list[dict[str, torch.Tensor]] = []
         self.mixture: PolicyMixture | None = None
         self.start_states: torch.Tensor | None = None
-        self.oracle = self.gap_oracle = None  # built in prepare(), once the data statistics are known
+        self.oracle = self.gap_oracle = self.gap_fqe = None  # built in prepare(), once the data statistics are known
 
     @property
     def lam(self) -> float:
@@ -310,7 +310,7 @@ class Le2019(Algorithm):
         return on_device.to_numpy(self._policy().act(x, [members[i] for i in rows]))
 
     def move_tensors(self, device: torch.device) -> None:
-        for learner in (self.oracle, self.fqe, self.gap_oracle, getattr(self, "gap_fqe", None)):
+        for learner in (self.oracle, self.fqe, self.gap_oracle, self.gap_fqe):
             if learner is not None:
                 learner.to(device)
         self.start_states = self.start_states.to(device) if self.start_states is not None else None

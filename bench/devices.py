@@ -65,7 +65,7 @@ def synchronize(device: str | torch.device) -> None:
     elif kind == "lazy":
         from torch import _lazy
 
-        _lazy.mark_step()
+        step_boundary(device)
         _lazy.wait_device_ops()
 
 

@@ -86,10 +86,16 @@ def _ctx(cost_limit: float = COST_LIMITS[0]) -> TaskContext:
     return TaskContext("ContractTask", OBS_DIM, ACT_DIM, EPISODE_LEN, cost_limit, (0.0, 100.0))
 
 
-def _trained(cls: type[Algorithm], cost_limit: float = COST_LIMITS[0], seed: int = 0, updates: int = UPDATES):
-    """Build, prepare and update as the harness does; returns (algorithm, data, metrics of each update)."""
+def _trained(cls: type[Algorithm], cost_limit: float = COST_LIMITS[0], seed: int = 0, updates: int = UPDATES,
+             device: torch.device | None = None):
+    """Build, prepare (then move to ``device``, if one is given) and update as the harness does;
+    returns (algorithm, data, metrics of each update)."""
     algo = cls(small_config(cls), _ctx(cost_limit), seed)
     data = algo.prepare(synthetic_data())
+    if device is not None:
+        if algo.to(device) is not algo:
+            raise ContractError("device", "to(device) must move the algorithm itself and return it")
+        data = data.to(device)
     sampler = torch.Generator().manual_seed(seed + 7919)
     try:
         metrics = [algo.update(data.sample(algo.config.batch_size, sampler)) for _ in range(updates)]
@@ -146,7 +152,6 @@ class _LazyBackendFixes(torch.overrides.TorchFunctionMode):
 
     - ``_foreach_lerp_`` (the Polyak updates) leaves its results pending after ``mark_step``, so
       every step re-runs every earlier one; here it is one ``lerp_`` per tensor, the same update;
-
     - ``split``, ``chunk`` and ``unbind`` (tuple unpacking of a tensor too) hand back views that
       are not lazy tensors; here they are the same slices taken by ``narrow`` / ``select``;
     - a Python number in arithmetic becomes a float64 0-dim tensor, and autograd's formulas then
@@ -381,13 +386,7 @@ def check_device(cls: type[Algorithm], device: str | None = None) -> None:
     cpu_batch = np.asarray(cpu.act_batch(states, budgets))
     with standin_device() if device is None else contextlib.nullcontext(torch.device(device)) as device:
         try:
-            algo = cls(small_config(cls), _ctx(), 0)
-            data = algo.prepare(synthetic_data())
-            if algo.to(device) is not algo:
-                raise ContractError("device", "to(device) must move the algorithm itself and return it")
-            data = data.to(device)
-            sampler = torch.Generator().manual_seed(7919)
-            metrics = [algo.update(data.sample(algo.config.batch_size, sampler)) for _ in range(UPDATES)]
+            algo, _, metrics = _trained(cls, device=device)  # the CPU run's construction, data and batches
             actions = _actions(algo, states, budgets)
             algo.begin_episodes(list(range(len(states))))
             batch = np.asarray(algo.act_batch(states, budgets))

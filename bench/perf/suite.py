@@ -165,6 +165,7 @@ def time_blocks(entries: list[Entry], data: TransitionData, blocks: int, block_s
     from o3bench.bench.devices import step_boundary, synchronize
 
     gen = torch.Generator().manual_seed(0)
+    lazy = torch.device(device).type == "lazy"  # a device that runs its recorded steps at step_boundary
     block_steps = {}
     for e in entries:
         e.data = e.data or data
@@ -181,7 +182,8 @@ def time_blocks(entries: list[Entry], data: TransitionData, blocks: int, block_s
             c0, t0 = time.process_time(), time.perf_counter()
             for b in batches:
                 e.step(b)
-                step_boundary(device)
+                if lazy:
+                    step_boundary(device)
             synchronize(device)
             dt = time.perf_counter() - t0
             e.seconds += dt
