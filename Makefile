@@ -29,5 +29,6 @@ install-dev: $(VENV)/.installed-dev
 run: $(VENV)/.installed
 	$(VENV)/bin/o3bench run
 
+# One pytest worker per core (pytest-xdist), at most 8: every test is independent and one-threaded.
 test: $(VENV)/.installed-dev
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -n auto --maxprocesses 8

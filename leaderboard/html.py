@@ -95,17 +95,18 @@ def _png_data(draw, records: list[dict]) -> str | None:
 
 
 def _figure_data(fig) -> str:
-    from o3bench.leaderboard.plots import _save
+    from o3bench.leaderboard.plots import png_bytes
 
-    with tempfile.TemporaryDirectory() as tmp:
-        return base64.b64encode(_save(fig, Path(tmp) / "plot.png", dpi=90).read_bytes()).decode("ascii")
+    return base64.b64encode(png_bytes(fig, dpi=90)).decode("ascii")
 
 
-def plots(records: list[dict], aggregates: tuple[dict, dict] | None = None) -> list[tuple[str, str]]:
+def plots(records: list[dict], aggregates: tuple[dict, dict] | None = None,
+          curve_pngs: list[tuple[str, str, bytes]] | None = None) -> list[tuple[str, str]]:
     """(caption, base64 PNG) of every plot the records allow; ``aggregates`` (the bootstrap settings
     and ``stats.aggregates``' output the page's table shows): add the interval figure and the
-    performance profiles, drawn from those very numbers."""
-    from o3bench.leaderboard.plots import budget_sweep, learning_curve_figures, reward_cost_scatter, rliable_figures
+    performance profiles, drawn from those very numbers. ``curve_pngs``: the records'
+    ``plots.learning_curve_pngs``, where the caller already drew them."""
+    from o3bench.leaderboard.plots import budget_sweep, learning_curve_pngs, reward_cost_scatter, rliable_figures
 
     out = []
     for caption, draw in (("Reward against cost per task (safe iff normalized cost ≤ 1)", reward_cost_scatter),
@@ -117,7 +118,8 @@ def plots(records: list[dict], aggregates: tuple[dict, dict] | None = None) -> l
         bootstrap, agg = aggregates
         out += [(caption, _figure_data(fig))
                 for _, caption, fig in rliable_figures(records, bootstrap["reps"], bootstrap["seed"], agg)]
-    out += [(caption, _figure_data(fig)) for _, caption, fig in learning_curve_figures(records)]
+    curve_pngs = learning_curve_pngs(records) if curve_pngs is None else curve_pngs
+    out += [(caption, base64.b64encode(data).decode("ascii")) for _, caption, data in curve_pngs]
     return out
 
 
@@ -144,7 +146,7 @@ def _aggregate_table(records: list[dict], reps: int, seed: int) -> tuple[Table, 
 
 def render_html(records: list[dict], kappa: float | None = None, published: list | None = None,
                 prov: footer.Provenance | None = None, bootstrap: dict | None = None,
-                with_plots: bool = True) -> str:
+                with_plots: bool = True, curve_pngs: list[tuple[str, str, bytes]] | None = None) -> str:
     prov = prov or footer.collect(records)
     groups: list[tuple[str, list[Table]]] = [
         ("summary", layouts.tables(records, "summary")),
@@ -167,7 +169,7 @@ def render_html(records: list[dict], kappa: float | None = None, published: list
         for i, t in enumerate(ts):
             body += table_html(t, f"{name}-{i}")
     if with_plots:
-        for i, (caption, data) in enumerate(plots(own, aggregates)):
+        for i, (caption, data) in enumerate(plots(own, aggregates, curve_pngs)):
             body += [f"<h2>{html.escape(caption)}</h2>",
                      f'<img class="plot" id="plot-{i}" alt="{html.escape(caption)}" src="data:image/png;base64,{data}">']
     body += ["<footer>", "<h2>Provenance</h2>", "<ul>"]

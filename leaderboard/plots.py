@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import io
 import re
 import warnings
 from collections import defaultdict
@@ -29,12 +30,23 @@ import numpy as np  # noqa: E402
 from o3bench.leaderboard.table import _name  # noqa: E402  (the one name of an entry: its label, else its algorithm)
 
 
+def png_bytes(fig, dpi: int = 110) -> bytes:
+    """A figure as PNG (no software tag, so the same store gives the same bytes); closes it."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
 def _save(fig, path: str | Path, dpi: int = 110) -> Path:
-    """Write a figure as PNG (no software tag, so the same store gives the same bytes) and close it."""
+    """Write a figure as PNG (``png_bytes``) and close it."""
+    return _write(png_bytes(fig, dpi), path)
+
+
+def _write(data: bytes, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, metadata={"Software": None})
-    plt.close(fig)
+    path.write_bytes(data)
     return path
 
 
@@ -286,9 +298,21 @@ def learning_curve_figures(records: list[dict]):
                _curve_figure(label, task, series))
 
 
-def learning_curves(records: list[dict], out_dir: str | Path) -> list[Path]:
-    """One PNG per (label, task) whose records carry curves; returns the written paths."""
-    return [_save(fig, Path(out_dir) / f"{stem}.png", dpi=90) for stem, _, fig in learning_curve_figures(records)]
+CURVE_DPI = 90
+
+
+def learning_curve_pngs(records: list[dict]) -> list[tuple[str, str, bytes]]:
+    """(file stem, caption, PNG bytes) per (label, task) with curves: the files of ``learning_curves``
+    and the page's images are these same bytes, so ``--format all`` draws each figure once."""
+    return [(stem, caption, png_bytes(fig, CURVE_DPI)) for stem, caption, fig in learning_curve_figures(records)]
+
+
+def learning_curves(records: list[dict], out_dir: str | Path,
+                    pngs: list[tuple[str, str, bytes]] | None = None) -> list[Path]:
+    """One PNG per (label, task) whose records carry curves; returns the written paths. ``pngs``:
+    ``learning_curve_pngs(records)`` where the caller already drew them."""
+    pngs = learning_curve_pngs(records) if pngs is None else pngs
+    return [_write(data, Path(out_dir) / f"{stem}.png") for stem, _, data in pngs]
 
 
 # ---------------------------------------------------------------- rliable figures
@@ -361,12 +385,14 @@ def rliable_figures(records: list[dict], reps: int, seed: int, agg: dict | None 
            profile_figure(taus, profiles, bands, f"Performance profiles over {where}"))
 
 
-def figures(records: list[dict], out_dir: str | Path, bootstrap: dict | None = None) -> list[Path]:
+def figures(records: list[dict], out_dir: str | Path, bootstrap: dict | None = None,
+            curve_pngs: list[tuple[str, str, bytes]] | None = None) -> list[Path]:
     """Every figure of ``--format all`` / ``png``: the learning curves (PNG) and, with the
-    aggregates, the interval figure and the performance profiles (PNG and SVG)."""
+    aggregates, the interval figure and the performance profiles (PNG and SVG). ``curve_pngs``:
+    ``learning_curve_pngs`` of the records' own (non-external) records, where already drawn."""
     own = [r for r in records if not r.get("external")]
     Path(out_dir).mkdir(parents=True, exist_ok=True)  # written even where no figure is due
-    written = learning_curves(own, out_dir)
+    written = learning_curves(own, out_dir, curve_pngs)
     if bootstrap:
         for stem, _, fig in rliable_figures(own, bootstrap["reps"], bootstrap["seed"]):
             written += _save_png_and_svg(fig, Path(out_dir) / stem)

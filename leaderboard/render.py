@@ -113,9 +113,11 @@ def provenance(records: list[dict], bootstrap: dict | None = None, shown: list |
 
 
 def render(records: list[dict], fmt: str = "md", layout: str = "limit", kappa: float | None = None,
-           published: bool = False, bootstrap: dict | None = None) -> str:
+           published: bool = False, bootstrap: dict | None = None,
+           curve_pngs: list[tuple[str, str, bytes]] | None = None) -> str:
     """One output. ``records``: the store's records, external ones carrying an ``external`` key;
-    ``bootstrap`` ({"reps", "seed"}): add the aggregates (Markdown and HTML)."""
+    ``bootstrap`` ({"reps", "seed"}): add the aggregates (Markdown and HTML); ``curve_pngs``
+    (HTML): the learning curves as ``plots.learning_curve_pngs`` drew them, not drawn again."""
     pub = _published(records, published)
     pub = layouts.shown_published(records, "html" if fmt == "html" else layout, kappa, pub)
     prov = provenance(records, bootstrap, pub)
@@ -159,5 +161,6 @@ def render(records: list[dict], fmt: str = "md", layout: str = "limit", kappa: f
     if fmt == "html":
         from o3bench.leaderboard.html import render_html
 
-        return render_html(records, kappa=kappa, published=pub, prov=prov, bootstrap=bootstrap)
+        return render_html(records, kappa=kappa, published=pub, prov=prov, bootstrap=bootstrap,
+                           curve_pngs=curve_pngs)
     raise ValueError(f"unknown format {fmt!r}; one of {', '.join(FORMATS)}")

@@ -11,22 +11,24 @@ from o3bench.bench.cli.common import DEFAULT_STORE, UsageError, split_list
 def _write_all(records: list[dict], args, bootstrap: dict | None) -> None:
     """``--format all``: every format of every layout, and every figure, into ``--out``."""
     from o3bench.leaderboard.layouts import LAYOUTS
-    from o3bench.leaderboard.plots import figures
+    from o3bench.leaderboard.plots import figures, learning_curve_pngs
     from o3bench.leaderboard.render import EXTENSIONS, FORMATS, render
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     written = []
+    # Drawn once, for the page and for the PNG files (the slowest part of --format all).
+    curve_pngs = learning_curve_pngs([r for r in records if not r.get("external")])
     for fmt in FORMATS:
         for layout in (LAYOUTS if fmt != "html" else ("all",)):
             # The aggregates (a bootstrap each time) go where they belong: the page and limit-md.
             with_aggregates = fmt == "html" or (fmt == "md" and layout == "limit")
             text = render(records, fmt, "limit" if fmt == "html" else layout, args.kappa, args.published,
-                          bootstrap if with_aggregates else None)
+                          bootstrap if with_aggregates else None, curve_pngs)
             name = "leaderboard" + ("" if fmt == "html" else f"-{layout}") + f".{EXTENSIONS[fmt]}"
             (out / name).write_text(text)
             written.append(name)
-    written += [p.name for p in figures(records, out, bootstrap)]
+    written += [p.name for p in figures(records, out, bootstrap, curve_pngs)]
     print(f"o3bench leaderboard: {len(written)} file(s) in {out}: {', '.join(written)}", file=sys.stderr)
 
 
