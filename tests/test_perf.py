@@ -197,3 +197,46 @@ def test_the_device_check_without_the_device_says_so(capsys, monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert device_check.main(["--device", "cuda", "--no-perf"]) == 2
     assert "no CUDA device is available" in capsys.readouterr().err
+
+
+def _matmul_step(extra_exp: int = 0):
+    gen = torch.Generator().manual_seed(0)
+    a, b = torch.randn(384, 384, generator=gen), torch.randn(384, 384, generator=gen)
+    big = torch.randn(400_000, generator=gen)
+
+    def step(_batch) -> None:
+        for _ in range(3):
+            torch.mm(a, b)
+        for _ in range(extra_exp):
+            torch.exp(big)
+    return step
+
+
+def test_the_kernel_profile_counts_the_matrix_products_of_a_step():
+    """A step of matrix products alone spends most of its time in them, at a FLOP rate the profiler
+    counted; the same step with elementwise work beside it spends less, and names that work."""
+    from o3bench.bench.perf.suite import kernel_profile
+
+    torch.set_num_threads(1)
+    kernel_profile(_matmul_step(), [None] * 4)  # a process's first products run slower: not measured
+    alone = kernel_profile(_matmul_step(), [None] * 16)
+    # ~1: the products are the whole step (the profiler slows them by a few per cent)
+    assert 0.7 < alone["matmul_share"] <= 1.3
+    assert alone["matmul_gflops"] > 1.0
+    assert abs(alone["matmul_ms"] / alone["step_ms"] - alone["matmul_share"]) < 1e-12
+    assert abs(alone["bound_steps_per_s"] * alone["matmul_ms"] - 1e3) < 1e-6
+    mixed = kernel_profile(_matmul_step(extra_exp=40), [None] * 16)
+    assert mixed["matmul_share"] < 0.5 * alone["matmul_share"]
+    assert mixed["top_other_ops"][0][0] == "aten::exp"
+    with pytest.raises(ValueError, match="two batches"):
+        kernel_profile(_matmul_step(), [None])
+
+
+def test_perf_kernels_section_profiles_each_update(tmp_path, capsys):
+    out = tmp_path / "perf.json"
+    assert cli.main(["perf", "--algorithms", "bc_all", "--sections", "kernels", "--block-seconds", "0.02",
+                     "--json", str(out)]) == 0
+    row = json.loads(out.read_text())["kernels"]["algorithms"]["bc_all"]
+    assert row["batch_size"] == 512 and row["steps"] >= 2
+    assert 0.0 < row["matmul_share"] <= 1.3
+    assert "bc_all" in capsys.readouterr().out

@@ -20,9 +20,10 @@ def cmd_perf(args) -> int:
     except ValueError:
         raise UsageError(f"--shape {args.shape!r}: expected OBSxACT, e.g. 8x2 (BallCircle) or 34x8") from None
     sections = tuple(split_list(args.sections))
-    unknown = sorted(set(sections) - {"updates", "peers", "env", "data", "gemm"})
+    unknown = sorted(set(sections) - {"updates", "peers", "env", "data", "gemm", "kernels"})
     if unknown:
-        raise UsageError(f"--sections: unknown section {unknown[0]!r}; choose from updates, peers, env, data, gemm")
+        raise UsageError(f"--sections: unknown section {unknown[0]!r}; choose from updates, peers, env, data, gemm, "
+                         "kernels")
     if args.blocks < 1 or not args.block_seconds > 0 or min(obs_dim, act_dim) < 1:
         raise UsageError("--blocks, --block-seconds and the --shape sizes must be positive")
     from o3bench.bench.devices import DeviceUnavailable, resolve_device
@@ -49,7 +50,8 @@ def add_parser(sub) -> None:
     pf.add_argument("--block-seconds", type=float, default=0.5, help="about how long each entry runs per round")
     pf.add_argument("--sections", default="updates,peers,env,data,gemm",
                     help="which of updates, peers (TD3+BC against d3rlpy's, 3 seeds stacked against 3 separate), "
-                    "env, data, gemm (one critic-ensemble layer in float32 and bf16) to measure")
+                    "env, data, gemm (one critic-ensemble layer in float32 and bf16), kernels (each update under "
+                    "torch.profiler: the share of a step in matrix products; not in the default) to measure")
     pf.add_argument("--d3rlpy-site", metavar="DIR", help="a folder holding d3rlpy (it pins an older gymnasium, so it "
                     "lives apart from the venv; default $D3RLPY_SITE, else an installed d3rlpy, else the peers section "
                     "says it is missing): bench/perf/peers.py")

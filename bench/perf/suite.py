@@ -1,10 +1,11 @@
 """``o3bench perf``: every registered algorithm's gradient step against plain PyTorch reference loops
 of the same update, the evaluation path against raw environment stepping, and the dataset builder's
-rollout rate, side by side in one run; and the float32 and bfloat16 cost of one critic-ensemble
-layer, the ceiling of updates bound by their matrix products.
+rollout rate, side by side in one run; the float32 and bfloat16 cost of one critic-ensemble
+layer, the ceiling of updates bound by their matrix products; and, per algorithm, the share of a
+step spent in those products (``kernels``: how near the update is to that ceiling).
 
     o3bench perf [--algorithms o3srl,bc_all] [--shape 8x2] [--blocks 5] [--block-seconds 0.5]
-                 [--sections updates,peers,env,data,gemm] [--d3rlpy-site DIR] [--bf16] [--device cpu|cuda|auto]
+                 [--sections updates,peers,env,data,gemm,kernels] [--d3rlpy-site DIR] [--bf16] [--device cpu|cuda|auto]
                  [--json FILE]
 
 Updates run in alternating blocks (each entry in turn, about ``--block-seconds`` each, ``--blocks``
@@ -25,6 +26,7 @@ ratio is the price (or gain) of o3bench's implementation, not of a different alg
 from __future__ import annotations
 
 import copy
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -308,6 +310,83 @@ def measure_gemm(heads: int = 4, batch: int = 256, width: int = 256, repeats: in
     return out
 
 
+# ---------------------------------------------------------------- where a step's time goes
+# The ATen kernels of a matrix product on the CPU (a Linear is an addmm, an ensemble layer a baddbmm,
+# their backward passes mm and bmm).
+MATMUL_OPS = frozenset({"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::addbmm",
+                        "aten::_addmm_activation"})
+
+
+def kernel_profile(step: Callable[[object], object], batches: list, top: int = 6) -> dict:
+    """How close ``step`` is to the bound its matrix products set: ms per step without the profiler,
+    the matrix products' own ms per step under ``torch.profiler`` (their self time, so a Linear is not
+    counted twice) and the FLOP rate they reached, and ``matmul_share`` = product time / step time,
+    about 1 for a step of products alone. ``bound_steps_per_s`` is the rate if everything else took
+    no time. Both times are wall-clock, as the profiler's are, so load from other processes stretches
+    them alike; the profiler's own cost falls on the operators it wraps, of which the products are
+    few and long. ``batches``: two equal halves, the first timed plain, the second profiled."""
+    # Kineto logs every profiler start and stop to stderr at its top level (5); 6 silences it. Read
+    # when the profiler first starts, so setting it here is in time; a user's own setting wins.
+    os.environ.setdefault("KINETO_LOG_LEVEL", "6")
+    from torch.profiler import ProfilerActivity, profile
+
+    half = len(batches) // 2
+    if half < 1:
+        raise ValueError("kernel_profile needs at least two batches")
+    with profile(activities=[ProfilerActivity.CPU]):  # the profiler's first start is slow: not timed
+        step(batches[0])
+    t0 = time.perf_counter()
+    for b in batches[:half]:
+        step(b)
+    step_ms = (time.perf_counter() - t0) / half * 1e3
+    with profile(activities=[ProfilerActivity.CPU], with_flops=True) as prof:
+        for b in batches[half:2 * half]:
+            step(b)
+    events = prof.key_averages()
+    matmul = [e for e in events if e.key in MATMUL_OPS]
+    matmul_us = sum(e.self_cpu_time_total for e in matmul)
+    matmul_ms = matmul_us / half / 1e3
+    others = sorted((e for e in events if e.key not in MATMUL_OPS), key=lambda e: -e.self_cpu_time_total)
+    return {"steps": half, "step_ms": step_ms, "matmul_ms": matmul_ms,
+            "matmul_share": matmul_ms / step_ms if step_ms > 0 else float("nan"),
+            "matmul_gflops": sum(e.flops for e in matmul) / matmul_us / 1e3 if matmul_us else float("nan"),
+            "bound_steps_per_s": 1e3 / matmul_ms if matmul_ms > 0 else float("inf"),
+            "steps_per_s": 1e3 / step_ms if step_ms > 0 else float("nan"),
+            "top_other_ops": [(e.key, e.self_cpu_time_total / half / 1e3) for e in others[:top]]}
+
+
+def measure_kernels(names: list[str], obs_dim: int = 8, act_dim: int = 2, episode_len: int = 200,
+                    seconds: float = 2.0, rounds: int = 3) -> dict:
+    """``kernel_profile`` of each named algorithm's default update on random batches (one thread,
+    float32, CPU): ``rounds`` alternating rounds over the algorithms, each about ``seconds`` of
+    plain steps and as many profiled ones per algorithm; every figure is the median over the rounds
+    (the times are wall-clock: one round caught by a burst of other work does not decide it)."""
+    torch.set_num_threads(1)
+    data = common.random_data(20_000, obs_dim, act_dim, episode_len, cost_rate=0.02)
+    gen = torch.Generator().manual_seed(0)
+    entries, steps = {}, {}
+    for n in names:
+        e = entries[n] = algorithm_entry(n, data, obs_dim, act_dim, episode_len)
+        e.data = e.data or data
+        for _ in range(2):  # first calls: lazy allocations, optimiser states
+            e.step(e.data.sample(e.batch_size, gen))
+        t0 = time.perf_counter()
+        e.step(e.data.sample(e.batch_size, gen))
+        steps[n] = max(2, int(seconds / max(time.perf_counter() - t0, 1e-4)))
+    profiles: dict[str, list[dict]] = {n: [] for n in names}
+    for _ in range(rounds):
+        for n, e in entries.items():
+            profiles[n].append(kernel_profile(e.step, [e.data.sample(e.batch_size, gen) for _ in range(2 * steps[n])]))
+    out = {}
+    for n, runs in profiles.items():
+        median = {k: float(np.median([r[k] for r in runs]))
+                  for k in ("step_ms", "matmul_ms", "matmul_share", "matmul_gflops", "bound_steps_per_s", "steps_per_s")}
+        out[n] = {"batch_size": entries[n].batch_size, "steps": sum(r["steps"] for r in runs), "rounds": rounds,
+                  **median, "share_range": [min(r["matmul_share"] for r in runs), max(r["matmul_share"] for r in runs)],
+                  "top_other_ops": runs[-1]["top_other_ops"]}
+    return {"shape": {"obs_dim": obs_dim, "act_dim": act_dim}, "seconds": seconds, "rounds": rounds, "algorithms": out}
+
+
 # ---------------------------------------------------------------- environments and datasets
 def measure_env(task: str = "BallCircle", episodes: int = 20, repeats: int = 3, seed: int = 0) -> dict:
     """The evaluator (``bench.evaluate.evaluate``: env construction, seeded resets, clipping, the
@@ -397,6 +476,9 @@ def run(names: list[str] | None = None, shape: tuple[int, int] = (8, 2), blocks:
         out["data"] = measure_dataset(task)
     if "gemm" in sections:
         out["gemm"] = measure_gemm()
+    if "kernels" in sections:
+        out["kernels"] = measure_kernels(names or algorithms.names(), shape[0], shape[1], seconds=2 * block_seconds,
+                                         rounds=blocks)
     return out
 
 
@@ -445,4 +527,15 @@ def render(result: dict) -> str:
         lines.append(f"matrix product {'x'.join(map(str, g['shape']))}: float32 baddbmm {g['baddbmm_ms']:.2f} ms "
                      f"({g['float32_gflops']:.0f} GFLOP/s), {g['shape'][0]} x addmm {g['addmm_ms']:.2f} ms, bf16 baddbmm "
                      f"{g['bf16_baddbmm_ms']:.2f} ms (CPU time)")
+    if "kernels" in result:
+        k = result["kernels"]
+        lines.append(f"where a step's time goes (float32, wall clock), obs {k['shape']['obs_dim']} act {k['shape']['act_dim']}, "
+                     f"medians of {k['rounds']} rounds: matrix products' share (its range), their FLOP rate, the rate "
+                     "if all else were free:")
+        lines.append(f"  {'entry':24s} {'batch':>5s} {'ms/step':>8s} {'matmul':>7s} {'share':>6s} {'range':>9s} {'GFLOP/s':>8s} "
+                     f"{'bound/s':>8s}  largest other operators (ms/step)")
+        for name, r in k["algorithms"].items():
+            other = ", ".join(f"{op.removeprefix('aten::')} {ms:.2f}" for op, ms in r["top_other_ops"][:3])
+            lines.append(f"  {name:24s} {r['batch_size']:5d} {r['step_ms']:8.2f} {r['matmul_ms']:7.2f} "
+                         f"{r['matmul_share']:6.2f} {r['share_range'][0]:4.2f}-{r['share_range'][1]:4.2f} {r['matmul_gflops']:8.1f} {r['bound_steps_per_s']:8.1f}  {other}")
     return "\n".join(lines) + "\n"
