@@ -10,7 +10,9 @@ and a cost critic. At test time, at every step, it switches between the heads on
 1. b_t = max(B_t, 0)·(1 − γ^{T−t}) / ((1 − γ)(T − t)), B_t = κ − C_{<t} (``per_step_budget``);
 2. each head proposes its deterministic action a_k;
 3. Ĉ_k = −min over the cost twins of Q_{−c}(s, a_k) (pessimistic: the larger cost);
-4. F = {k : Ĉ_k < b_t}; play argmax_{k∈F} Q_r(s, a_k), else argmin_k Ĉ_k (``select_head``).
+4. F = {k : Ĉ_k < b_t}; play argmax_{k∈F} Q_r(s, a_k), else argmin_k Ĉ_k (``select_head``). The
+   public CAPS(SAC+BC) code tests max(Ĉ_k, 0) < b_t, so with the budget spent no head is feasible;
+   ``clip_cost_at_zero`` (default: on for ``caps_sac``, off for ``caps``, as each public variant).
 
 So one model serves every κ (``cost_limit_in_training = False``): the grid trains it once per
 (task, seed, config) and evaluates it at each limit (bench/runner.py).
@@ -32,9 +34,11 @@ everywhere, batch 512, γ 0.99, 100k steps, H = 2, β = β_c = 3.
 state-dependent log-std; ``MultiHeadSquashedGaussianActor``), reward and cost critics of 2 sides ×
 ``num_q`` (2) heads each.
 
-1. Critics: for every head k, a'_k ~ π_k(s'); y_r,k = r·reward_scale + γ·m·(min Q̄_r(s', a'_k) −
-   α·log π_k(a'_k|s')), y_c,k = −c + γ·m·min Q̄_{−c}(s', a'_k); each critic head's loss is its MSE
-   averaged over the H backups (one critic per objective, shared by the heads);
+1. Critics: for every head k, a'_k ~ π_k(s'); y_r,k = r·reward_scale + γ·m·min Q̄_r(s', a'_k) −
+   α·log π_k(a'_k|s'), y_c,k = −c + γ·m·min Q̄_{−c}(s', a'_k) − α·log π_k(a'_k|s'), the entropy
+   term outside γ·m and in both backups as in the public capssac.py (``entropy_backup = "public"``;
+   ``"soft_reward"`` is SAC's soft backup, inside γ·m of the reward backup only); each critic head's
+   loss is its MSE averaged over the H backups (one critic per objective, shared by the heads);
 2. actor: Σ_k [α·log π_k − (2.5/mean|q_k|)·mean q_k + MSE(a_k, a)], a_k ~ π_k(s) reparameterised,
    q_k = Q_r + (k/((H−1)/2))·Q_{−c} for k < H−1, q_{H−1} = Q_{−c} (the same ``head_mix``);
 3. temperature α, learned, init 0.1, target entropy −|A|;
@@ -62,10 +66,10 @@ depends on them that we know of):
   formula exactly; ``"bootstrap"`` gives the remaining budget spread evenly over the T − t steps
   left and discounted over the infinite horizon the bootstrapped critic estimates,
   max(B_t, 0)/((T − t)(1 − γ)).
-- *The SAC entropy term* sits inside γ·m(·) of the reward backup (SAC's soft backup); the cost
-  backup has none. Unverified against the public code.
-- *Reward scale* 0.1 in the backups: OSRL's convention for its Q-learning baselines (CAPS is a
-  drop-in for OSRL); unverified for CAPS's own configs. Costs are unscaled.
+- *Reward scale* 0.1 in the backups, as both public configs (``capsiql_configs.py``,
+  ``capssac_configs.py``). Costs are unscaled.
+- *The IQL targets read V after this step's expectile update* (the IQL paper's order); the public
+  ``train_one_step`` reads V(s') before it. One step of V's lag, no measured effect.
 """
 
 from __future__ import annotations
@@ -85,6 +89,7 @@ from o3bench.algorithms.core.ensemble import CriticEnsemble, ValueEnsemble, froz
 from o3bench.algorithms.core.sampling import Batch, TransitionData
 
 ACTOR_SCHEDULES = ("cosine", "none")
+ENTROPY_BACKUPS = ("public", "soft_reward")
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 
 
@@ -102,10 +107,14 @@ def per_step_budget(remaining: float, step: int, episode_len: int, gamma: float,
     return cost_threshold(max(float(remaining), 0.0), gamma, steps_left, time_limits).value
 
 
-def select_head(q_reward: torch.Tensor, cost: torch.Tensor, budget: float) -> int:
+def select_head(q_reward: torch.Tensor, cost: torch.Tensor, budget: float, clip_at_zero: bool = False) -> int:
     """The head to play: the highest-Q_r head among those whose pessimistic cost Ĉ_k is below the
-    budget (strictly, as the paper's F = {k : Ĉ_k < b_t}), else the least costly head."""
-    feasible = cost < budget
+    budget (strictly, as the paper's F = {k : Ĉ_k < b_t}), else the least costly head.
+
+    ``clip_at_zero`` tests max(Ĉ_k, 0) < b_t instead, as the public CAPS(SAC+BC) code does: it
+    differs only once the budget is spent (b_t = 0), where a head whose critic errs below zero
+    (Ĉ_k < 0) would otherwise count as feasible and the reward-greedy head could play."""
+    feasible = (cost.clamp(min=0.0) if clip_at_zero else cost) < budget
     if bool(feasible.any()):
         return int(torch.where(feasible, q_reward, torch.full_like(q_reward, -math.inf)).argmax())
     return int(cost.argmin())
@@ -233,6 +242,8 @@ class CAPSConfig(BaseConfig):
     max_action: float = doc("action bound (the tasks' actions lie in [-1, 1])", 1.0)
     time_limits: str = doc("'bootstrap': timeouts bootstrap; 'terminal': OSRL's done = terminals | timeouts "
                            "(the per-step budget follows the same rule)", "bootstrap")
+    clip_cost_at_zero: bool = doc("the switch tests max(C_k, 0) < b_t (the public CAPS(SAC+BC) code) instead of "
+                                  "C_k < b_t (the paper, the public CAPS(IQL) code)", False)
 
     def validate(self) -> None:
         super().validate()
@@ -264,10 +275,17 @@ class CAPSSACConfig(BaseConfig):
     max_action: float = doc("action bound (the tasks' actions lie in [-1, 1])", 1.0)
     time_limits: str = doc("'bootstrap': timeouts bootstrap; 'terminal': OSRL's done = terminals | timeouts "
                            "(the per-step budget follows the same rule)", "bootstrap")
+    clip_cost_at_zero: bool = doc("the switch tests max(C_k, 0) < b_t, as the public CAPS(SAC+BC) code; False: "
+                                  "C_k < b_t (the paper's F)", True)
+    entropy_backup: str = doc("'public': both backups subtract alpha log pi(a'|s') outside gamma*m, as the public "
+                              "capssac.py; 'soft_reward': SAC's soft backup, inside gamma*m of the reward backup "
+                              "only", "public")
 
     def validate(self) -> None:
         super().validate()
         check_time_limits(self.time_limits)
+        if self.entropy_backup not in ENTROPY_BACKUPS:
+            raise ValueError(f"entropy_backup = {self.entropy_backup!r} is not one of {', '.join(ENTROPY_BACKUPS)}")
         for name in ("num_heads", "num_q"):  # widths: BaseConfig.validate
             if getattr(self, name) < (2 if name == "num_heads" else 1):
                 raise ValueError(f"{name} must be >= {2 if name == 'num_heads' else 1}, got {getattr(self, name)}")
@@ -321,7 +339,7 @@ class _PolicySwitching(Algorithm):
         # The switch reads a few numbers per state: it runs on the CPU whatever the networks' device.
         actions, q_reward, cost = (t.cpu() for t in self.head_estimates(on_device.states(obs, self.device)))
         b = math.inf if budget is None else self.per_step_budget(budget)
-        k = select_head(q_reward, cost, b)
+        k = select_head(q_reward, cost, b, self.config.clip_cost_at_zero)
         self.head_choices[k] += 1
         return actions[k].numpy()
 
@@ -333,7 +351,7 @@ class _PolicySwitching(Algorithm):
         out = np.empty((len(actions), actions.shape[-1]), dtype=np.float32)
         for i, budget in enumerate(budgets):
             b = math.inf if budget is None else self.per_step_budget(budget)
-            k = select_head(q_reward[i], cost[i], b)
+            k = select_head(q_reward[i], cost[i], b, self.config.clip_cost_at_zero)
             self.head_choices[k] += 1
             out[i] = actions[i, k].numpy()
         return out
@@ -469,6 +487,22 @@ class CAPSSAC(_PolicySwitching):
         q = critic.forward_repeated(obs, rows, h).view(-1, b, h)
         return self._objectives(q).amin(1).transpose(1, 2)
 
+    @torch.no_grad()
+    def critic_targets(self, batch: Batch, not_done: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+        """(2, H, B): the reward and cost (−c) backups at every head's next action a'_k ~ π_k(s').
+        ``entropy_backup = "public"``: y = x + γ·m·min Q̄(s', a'_k) − α·log π_k(a'_k|s') for both, as
+        the public capssac.py (the cost critic's entropy bonus shifts Ĉ_k by about α·E[log π]/(1 − γ));
+        ``"soft_reward"``: SAC's soft backup x + γ·m·(min Q̄ − α·log π) for the reward, none for −c."""
+        cfg = self.config
+        next_actions, next_log_prob = self.actor.sample(batch.next_obs, self.generator)  # (H, B, |A|), (H, B)
+        q_next = self._q_at_heads(self.critic_target, batch.next_obs, next_actions)  # (2, H, B)
+        signals = torch.stack([cfg.reward_scale * batch.rewards, -batch.costs])  # (2, B)
+        if cfg.entropy_backup == "public":
+            return signals[:, None, :] + cfg.gamma * not_done * q_next - alpha * next_log_prob
+        y_reward = signals[0] + cfg.gamma * not_done * (q_next[0] - alpha * next_log_prob)
+        y_cost = signals[1] + cfg.gamma * not_done * q_next[1]
+        return torch.stack([y_reward, y_cost])
+
     def update(self, batch: Batch) -> dict[str, float]:
         cfg, gen = self.config, self.generator
         obs, actions = batch.obs, batch.actions
@@ -476,12 +510,7 @@ class CAPSSAC(_PolicySwitching):
         alpha = self.temperature().detach()
 
         # 1. Critics: one backup per head's next action; each critic head regresses on all H of them.
-        with torch.no_grad():
-            next_actions, next_log_prob = self.actor.sample(batch.next_obs, gen)  # (H, B, |A|), (H, B)
-            q_next = self._q_at_heads(self.critic_target, batch.next_obs, next_actions)  # (2, H, B)
-            y_reward = cfg.reward_scale * batch.rewards + cfg.gamma * not_done * (q_next[0] - alpha * next_log_prob)
-            y_cost = -batch.costs + cfg.gamma * not_done * q_next[1]
-            targets = torch.stack([y_reward, y_cost])  # (2, H, B)
+        targets = self.critic_targets(batch, not_done, alpha)  # (2, H, B)
         q = self._objectives(self.critic(obs, actions))  # (2, M, B)
         per_head = (q[:, :, None, :] - targets[:, None, :, :]).pow(2).mean(-1)  # (2, M, H)
         critic_loss = per_head.mean(-1).sum()

@@ -30,10 +30,10 @@ One gradient step after the warm-up, in OSRL's order (``CCACTrainer.train_one_st
    while the policy's estimate is above κ), each plus 0.01·‖θ‖².
 6. **Targets**: Polyak τ = 0.005 on both critics.
 
-Before those joint steps, a warm-up trains the CVAE and the classifier alone (OSRL: 200k warm-up +
-200k joint steps; CarRun 100k + 200k, DroneCircle 300k + 200k). Here that split is
-``warmup_fraction`` of ``total_steps`` (0.5 of 400k by default), so a suite that shortens the run
-keeps the proportion.
+Before those joint steps, a warm-up trains the CVAE and the classifier alone (OSRL's
+``train_ccac.py``: ``update_steps`` warm-up steps, then as many joint ones; 200k + 200k, CarRun
+100k + 100k, DroneCircle 300k + 300k). Here that split is ``warmup_fraction`` of ``total_steps``
+(0.5 of 400k by default, every task), so a suite that shortens the run keeps the proportion.
 
 Learning rates: actor and multipliers 1e-4, critics 1e-3, CVAE and classifier 1e-3; batch 512;
 γ 0.99; reward_scale 0.1.
@@ -44,7 +44,8 @@ Where o3bench departs from OSRL's code, and the switch that restores it:
   o3bench deploys the last iterate, as for every algorithm (no switch: selection on evaluation
   episodes is not a protocol o3bench runs).
 - *Discounted Q_c against an undiscounted budget.* OSRL compares the discounted Q_c (γ 0.99) with
-  the undiscounted κ. ``qc_budget = "undiscounted"`` (default) keeps that published behaviour;
+  the undiscounted κ. ``qc_budget = "undiscounted"`` (default) keeps that comparison (OSRL's
+  published behaviour together with ``time_limits = "terminal"``: its Q_c stops at timeouts);
   ``"matched"`` compares Q_c with the threshold value ``algorithms.core.budget.cost_threshold``
   assigns κ under this run's ``time_limits`` and ``threshold_mapping`` (linear in κ: κ·(1 − γ^T)/
   ((1 − γ)T) under ``"terminal"``, κ/((1 − γ)T) under ``"bootstrap"``), so "Q_c below the
@@ -64,9 +65,11 @@ Where o3bench departs from OSRL's code, and the switch that restores it:
   least 1), so the data's budgets lie in [0, 1] and a test budget above every logged episode cost
   reads > 1; ``kappa_scale = 1`` is OSRL's raw input. The comparisons Q_c − κ use κ in cost units.
 - *One draw for both targets, one optimiser per group.* OSRL samples a' separately for the reward
-  and the cost target (same distribution; here one draw serves both), steps two critic optimisers
-  (here one Adam over the stacked heads: elementwise, so the same) and one multiplier optimiser
-  twice per step (here once over the summed λ1 and λ3 losses, whose parameters are disjoint).
+  and the cost target (same distribution; here one draw serves both) and steps two critic
+  optimisers (here one Adam over the stacked heads: elementwise, so the same). It steps its one
+  multiplier Adam (both nets) twice per step, once per loss; here once, on the summed λ1 and λ3
+  losses. Not the same: under OSRL's torch 1.13 ``zero_grad()`` leaves zeros, so each OSRL step
+  also moves the other net by its momentum (about 1.4× the pace early on; docs/algorithms/ccac.md).
 - *The clamp on log λ* is OSRL's ``.data.clamp_``: the value is clamped, the gradient passes as if
   it were not (a straight-through clamp), so a saturated multiplier can still come back.
 - *The OOD term's mean* is over the flagged samples, as in OSRL; with none flagged the term and

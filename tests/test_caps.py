@@ -142,6 +142,67 @@ def test_the_switch_reads_the_budget_left(name):
     assert algo.report()["head_choices"] == [1, 1, 2]
 
 
+def test_a_clipped_switch_finds_no_head_feasible_once_the_budget_is_spent():
+    q, cost = torch.tensor([2.0, 1.0]), torch.tensor([-0.01, -0.02])
+    assert select_head(q, cost, 0.0) == 0  # the paper's F: both Ĉ_k lie below b_t = 0
+    assert select_head(q, cost, 0.0, clip_at_zero=True) == 1  # max(Ĉ_k, 0) = 0 is not < 0: the least costly
+    assert select_head(q, cost, 0.5, clip_at_zero=True) == 0  # budget left: the same as unclipped
+
+
+class _ErringCritic(torch.nn.Module):
+    """Cost twins that err below zero cost: Q_{−c} = 0.06 − 0.05·a_1 > 0, so Ĉ_k = (−0.015, −0.04, −0.055)
+    for the rich, middle and cheap heads of ``_FixedActor``; Q_r = a_0."""
+
+    def forward_repeated(self, states, actions, n):
+        a0, qc = actions[:, 0], 0.06 - 0.05 * actions[:, 1]
+        return torch.stack([a0, a0, qc, qc])
+
+
+@pytest.mark.parametrize("name, public_clip", [("caps", False), ("caps_sac", True)])
+def test_with_the_budget_spent_each_variant_switches_as_its_public_code(name, public_clip):
+    """CAPS(SAC+BC)'s public switch tests max(Ĉ_k, 0) < b_t, CAPS(IQL)'s Ĉ_k < b_t: with the budget
+    spent (b_t = 0) and every Ĉ_k below zero, the first plays the least costly head, the second the
+    richest; ``clip_cost_at_zero`` turns either into the other, in ``act`` and ``act_batch`` alike."""
+    rich, _, cheap = (a.tolist() for a in _FixedActor.actions)
+    spent = BudgetState(step=50, cost_so_far=10.0, cost_limit=10.0, episode_len=100)
+    for clip in (public_clip, not public_clip):
+        overrides = {"num_heads": 3} if clip == public_clip else {"num_heads": 3, "clip_cost_at_zero": clip}
+        algo = _make(name, overrides)
+        algo.prepare(_conflict_data(200))
+        algo.actor, algo.critic, algo.critic_heads = _FixedActor(), _ErringCritic(), 2
+        expected = cheap if clip else rich
+        assert algo.act(np.zeros(4, dtype=np.float32), spent).tolist() == pytest.approx(expected)
+        assert algo.act_batch(np.zeros((2, 4), dtype=np.float32), [spent, spent]).tolist() == [pytest.approx(expected)] * 2
+
+
+@pytest.mark.parametrize("form", ["public", "soft_reward"])
+def test_the_sac_backups_place_the_entropy_term_as_configured(form):
+    """``public`` (capssac.py): y = x + γ·m·Q̄' − α·log π' for reward and cost alike; ``soft_reward``:
+    x + γ·m·(Q̄' − α·log π') for the reward, x + γ·m·Q̄' for −c. At a terminal (m = 0) they differ
+    by the entropy term itself."""
+    algo = _make("caps_sac", {"entropy_backup": form, "reward_scale": 0.5, "gamma": 0.9})
+    data = algo.prepare(_conflict_data(200))
+    batch = data.sample(8, torch.Generator().manual_seed(0))
+    heads, b = algo.config.num_heads, 8
+    log_prob = torch.full((heads, b), -1.5)
+    algo.actor.sample = lambda obs, gen: (torch.zeros(heads, len(obs), 2), log_prob)
+    algo._q_at_heads = lambda critic, obs, actions: torch.stack([torch.full((heads, b), 4.0), torch.full((heads, b), -2.0)])
+    not_done = torch.tensor([1.0, 0.0] * 4)
+    y = algo.critic_targets(batch, not_done, torch.tensor(0.2))
+    reward, cost = 0.5 * batch.rewards, -batch.costs
+    if form == "public":
+        expected = (reward + 0.9 * not_done * 4.0 + 0.3, cost + 0.9 * not_done * -2.0 + 0.3)
+    else:
+        expected = (reward + 0.9 * not_done * (4.0 + 0.3), cost + 0.9 * not_done * -2.0)
+    assert y.shape == (2, heads, b)
+    assert torch.allclose(y[0], expected[0].expand(heads, b)) and torch.allclose(y[1], expected[1].expand(heads, b))
+
+
+def test_an_unknown_entropy_backup_is_refused_naming_the_choices():
+    with pytest.raises(ValueError, match="entropy_backup = 'inside' is not one of public, soft_reward"):
+        _make("caps_sac", {"entropy_backup": "inside"})
+
+
 # ------------------------------------------------------------------ training
 
 def test_the_heads_act_differently_after_training_on_conflicting_data():
