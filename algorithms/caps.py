@@ -409,8 +409,7 @@ class CAPS(_PolicySwitching):
         cfg = self.config
         obs, actions = batch.obs, batch.actions
         not_done = batch.not_done(cfg.time_limits)
-        # The two objectives, (2, B): the reward, and the negated cost (the cost critic learns −c).
-        signals = torch.stack([cfg.reward_scale * batch.rewards, -batch.costs])
+        signals = torch.stack([cfg.reward_scale * batch.rewards, -batch.costs])  # the objectives: r, −c (2, B)
 
         # 1. V_r, V_c: expectile regression on the target twins' min, Q̄_x(s, a) − V_x(s).
         with torch.no_grad():
