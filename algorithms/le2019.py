@@ -96,6 +96,7 @@ class Le2019Config(BaseConfig):
     beta: float = _o3srl_option("beta")
     iql_actor: str = _o3srl_option("iql_actor")
     iql_feedback: str = _o3srl_option("iql_feedback")
+    iql_cost_expectile: str = _o3srl_option("iql_cost_expectile")
 
     def validate(self) -> None:
         super().validate()

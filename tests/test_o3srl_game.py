@@ -17,7 +17,7 @@ from o3bench import algorithms
 from o3bench.algorithms.base import TaskContext, make_config
 from o3bench.algorithms.core.budget import cost_threshold
 from o3bench.algorithms.o3srl.exp3 import theory_eta
-from o3bench.algorithms.o3srl.oracles import TD3BCOracle
+from o3bench.algorithms.o3srl.oracles import IQLOracle, TD3BCOracle
 from o3bench.algorithms.core.sampling import Batch, TransitionData
 from conftest import synthetic_data, train_o3srl
 
@@ -256,6 +256,34 @@ def test_iql_feedback_differs_between_arms_whose_actors_differ():
         assert runs[0].oracle.value(states, critic) == runs[4].oracle.value(states, critic)
     with pytest.raises(ValueError, match="depends on the data alone"):
         make_config(algorithms.get("o3srl").Config, {"oracle": "iql", "iql_feedback": "state_value"})
+
+
+@pytest.mark.parametrize("mode, expected", [("upper", 1.4), ("mean", 1.0), ("lower", 0.6)])
+def test_a_separate_iql_cost_value_is_the_expectile_iql_cost_expectile_names(mode, expected):
+    """Two equally likely actions, cost 1 and 0, at every state, γ = 0.5: the τ-expectile of Q_c(s, ·) is
+    τ + γ·V_c, so V_c = τ/(1 − γ): 1.4 at τ = 0.7 (``upper``, the reward's expectile: the costly action
+    weighs most), 1.0 at 0.5 (``mean``), 0.6 at 1 − τ (``lower``). The reward critic keeps τ whatever
+    the mode."""
+    gen = torch.Generator().manual_seed(0)
+    oracle = IQLOracle(2, 1, ["reward", "cost"], torch.Generator().manual_seed(1), hidden=32, lr=3e-3, gamma=0.5,
+                       tau=0.05, iql_cost_expectile=mode)
+    for _ in range(300):
+        obs = torch.randn(256, 2, generator=gen)
+        act = torch.where(torch.rand(256, 1, generator=gen) < 0.5, -1.0, 1.0)
+        batch = Batch(obs, act, torch.zeros(256), (act[:, 0] > 0).float(), torch.randn(256, 2, generator=gen),
+                      torch.zeros(256), torch.zeros(256))
+        oracle.update(batch, {"reward": batch.rewards, "cost": batch.costs}, {"reward": 1.0, "cost": -1.0})
+    assert oracle.value_expectiles["reward"] == 0.7
+    with torch.no_grad():
+        v_cost = oracle.values["cost"](oracle.normalise(torch.randn(512, 2, generator=gen))).mean().item()
+    assert v_cost == pytest.approx(expected, abs=0.12)
+
+
+def test_an_unknown_iql_cost_expectile_is_refused_naming_the_choices():
+    with pytest.raises(ValueError, match="iql_cost_expectile = 'max' is not one of upper, lower, mean"):
+        make_config(algorithms.get("o3srl").Config, {"oracle": "iql", "iql_cost_expectile": "max"})
+    with pytest.raises(ValueError, match="iql_cost_expectile = 'max' is not one of upper, lower, mean"):
+        IQLOracle(2, 1, ["reward", "cost"], torch.Generator().manual_seed(0), hidden=8, iql_cost_expectile="max")
 
 
 @pytest.mark.parametrize("rule", ["min", "mean", "max"])

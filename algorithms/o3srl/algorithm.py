@@ -126,6 +126,10 @@ class O3SRLConfig(BaseConfig):
     iql_feedback: str = doc("what IQL's value estimate reads: policy_q (Q(s, pi(s)) of the current actor) or "
                             "state_value (V(s), which never queries the actor: with separate critics it is the "
                             "same for every arm and policy)", "policy_q")
+    iql_cost_expectile: str = doc("with separate IQL critics, the expectile of the cost critic's V: upper (tau, the "
+                                  "reward's: V_c leans to the costliest in-data action, so Q_c is pessimistic), "
+                                  "lower (1 - tau: the cheapest, as CAPS's critic of -c) or mean (0.5: the data's "
+                                  "average cost-to-go, SARSA-like)", "upper")
 
     def validate(self) -> None:
         super().validate()
@@ -142,6 +146,7 @@ class O3SRLConfig(BaseConfig):
                                      ("cost_read_twin", self.cost_read_twin, TWIN_RULES),
                                      ("bc_normaliser", self.bc_normaliser, BC_NORMALISERS),
                                      ("iql_feedback", self.iql_feedback, ("policy_q", "state_value")),
+                                     ("iql_cost_expectile", self.iql_cost_expectile, ("upper", "lower", "mean")),
                                      ("output_policy", self.output_policy, OUTPUTS),
                                      ("critic_mode", self.critic_mode, ("single", "separate")),
                                      ("iql_actor", self.iql_actor, ("deterministic", "gaussian")),

@@ -254,19 +254,28 @@ class IQLOracle(Oracle):
     same for every arm and every policy.
     """
 
-    options = ("expectile", "beta", "iql_actor", "iql_feedback")
+    options = ("expectile", "beta", "iql_actor", "iql_feedback", "iql_cost_expectile")
     actor_kinds = ("deterministic", "gaussian")
     feedback_kinds = ("policy_q", "state_value")
+    cost_expectiles = ("upper", "lower", "mean")
 
     def __init__(self, *args, expectile: float = 0.7, beta: float = 3.0, max_weight: float = 100.0,
-                 iql_actor: str = "deterministic", iql_feedback: str = "policy_q", **kwargs) -> None:
+                 iql_actor: str = "deterministic", iql_feedback: str = "policy_q", iql_cost_expectile: str = "upper",
+                 **kwargs) -> None:
         if iql_actor not in self.actor_kinds:
             raise ValueError(f"iql_actor = {iql_actor!r} is not one of {', '.join(self.actor_kinds)}")
         if iql_feedback not in self.feedback_kinds:
             raise ValueError(f"iql_feedback = {iql_feedback!r} is not one of {', '.join(self.feedback_kinds)}")
+        if iql_cost_expectile not in self.cost_expectiles:
+            raise ValueError(f"iql_cost_expectile = {iql_cost_expectile!r} is not one of "
+                             f"{', '.join(self.cost_expectiles)}")
         self.expectile, self.beta, self.max_weight, self.iql_actor = expectile, beta, max_weight, iql_actor
-        self.iql_feedback = iql_feedback
+        self.iql_feedback, self.iql_cost_expectile = iql_feedback, iql_cost_expectile
         super().__init__(*args, **kwargs)
+        # Each critic's V is its Q's expectile: the reward's (and the shaped reward's) the upper tau, IQL's
+        # in-support optimum; a separate cost critic's as iql_cost_expectile says (see O3SRLConfig).
+        cost_tau = {"upper": expectile, "lower": 1.0 - expectile, "mean": 0.5}[iql_cost_expectile]
+        self.value_expectiles = {n: cost_tau if n == "cost" else expectile for n in self.critic_names}
 
     def _build(self) -> None:
         if self.iql_actor == "gaussian":  # the same MLP (no extra draws), plus a log-std parameter
@@ -288,7 +297,8 @@ class IQLOracle(Oracle):
             next_v = next_vs[n]
             v = self.values[n](obs).squeeze(-1)
             diff = q_targets[n] - v
-            weight = torch.where(diff > 0, self.expectile, 1.0 - self.expectile)
+            tau_n = self.value_expectiles[n]
+            weight = torch.where(diff > 0, tau_n, 1.0 - tau_n)
             value_loss = value_loss + (weight * diff.pow(2)).mean()
             targets[n] = signals[n] + self.gamma * not_done * next_v
             w = actor_weights.get(n, 0.0)

@@ -77,7 +77,8 @@ class TorchRLIQLOracle(Oracle):
     def __init__(self, obs_dim: int, act_dim: int, critics: list[str], generator: torch.Generator,
                  obs_mean: torch.Tensor | None = None, obs_std: torch.Tensor | None = None, *,
                  expectile: float = 0.7, beta: float = 3.0, iql_actor: str = "gaussian", iql_feedback: str = "policy_q",
-                 **kwargs) -> None:
+                 iql_cost_expectile: str = "upper", **kwargs) -> None:
+        # iql_cost_expectile: this oracle trains no cost critic (the shaped reward only), so it has no effect.
         if list(critics) != ["shaped"]:
             raise ValueError(
                 f"oracle {self.name!r} trains one critic, on the shaped reward; it supports critic_mode = "
