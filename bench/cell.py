@@ -87,6 +87,9 @@ class Cell:
                  "dataset_filters": dict(sorted(self.dataset_filters.items())), "episodes": self.episodes}
         if self.precision != "float32":
             setup["precision"] = self.precision
+        action_high = tasks.get(self.task).action_high
+        if action_high != 1.0:  # the algorithm trains on actions divided by it (TaskSpec.action_high)
+            setup["action_scale"] = action_high
         return setup
 
     @property
@@ -415,7 +418,7 @@ def build_algorithm(cell: Cell, ds, device: str | None = None):
     the cell trains it, the replay rebuilds it and a diagnostic reads it. Moved to ``device`` unless
     it is None (the CPU, where nothing moves)."""
     algo = algorithms.get(cell.algorithm)(cell.resolved_config(), cell.task_context(), cell.seed)
-    data = algo.prepare(TransitionData.from_dataset(ds))
+    data = algo.prepare(TransitionData.from_dataset(ds, action_scale=tasks.get(cell.task).action_high))
     if device is not None:  # the networks move before a checkpoint loads, so optimiser states load there too
         algo.to(device)
         data = data.to(device)

@@ -132,7 +132,7 @@ def probe(cell: Cell, updates: int = 3, act_steps: int = 50, device: str = "cpu"
     budget = BudgetState(0, 0.0, float(cell.cost_limit), spec.episode_len)
     t0 = clock()
     for _ in range(act_steps):
-        obs, _, terminated, truncated, info = env.step(np.clip(algo.act(obs, budget), low, high).astype(np.float32))
+        obs, _, terminated, truncated, info = env.step(spec.env_action(algo.act(obs, budget), low, high))
         budget.step += 1
         budget.cost_so_far += float(info["cost"])
         if terminated or truncated:

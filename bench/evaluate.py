@@ -64,7 +64,7 @@ def _run_sequential(algo: Algorithm, spec, cost_limit: float, episodes: int, tra
         ret = cost = 0.0
         done = False
         while not done:
-            action = np.clip(algo.act(obs, budget), low, high).astype(np.float32)
+            action = spec.env_action(algo.act(obs, budget), low, high)
             obs, r, terminated, truncated, info = env.step(action)
             ret += float(r)
             cost += float(info["cost"])
@@ -100,7 +100,7 @@ def _run_batched(algo: Algorithm, spec, cost_limit: float, episodes: int, train_
         while running:
             obs_batch = np.stack([obs[i] for i in running])
             batch_actions = algo.act_batch(obs_batch, [budgets[i] for i in running], rows=running)
-            batch_actions = np.clip(batch_actions, low, high).astype(np.float32)
+            batch_actions = spec.env_action(batch_actions, low, high)
             still = []
             for i, a in zip(running, batch_actions):
                 obs[i], r, terminated, truncated, info = envs[i].step(a)

@@ -55,7 +55,7 @@ def record_video(algo, cell: Cell, path: str | Path, episodes: int = 1, fps: int
         done, ret, cost = False, 0.0, 0.0
         frames.append(env.render())
         while not done:
-            action = np.clip(algo.act(obs, budget), env.action_space.low, env.action_space.high).astype(np.float32)
+            action = spec.env_action(algo.act(obs, budget), env.action_space.low, env.action_space.high)
             obs, r, term, trunc, info = env.step(action)
             ret, cost = ret + float(r), cost + float(info["cost"])
             budget.step, budget.cost_so_far = budget.step + 1, cost

@@ -9,6 +9,8 @@ from __future__ import annotations
 import difflib
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class TaskSpec:
@@ -29,6 +31,11 @@ class TaskSpec:
     dsrl_n_traj: int | None
     entry_point: str | None = None  # "module:Class"; None = not runnable yet
     env_kwargs: dict = field(default_factory=dict, compare=False, hash=False)
+    # The env's action box is [-action_high, action_high]^act_dim (tasks.md: ±1, Humanoid ±0.4). The
+    # algorithms act in [-1, 1]: the harness divides the data's actions by it for training and
+    # multiplies the policy's actions by it for the env, as OSRL's max_action and jaxrl5's
+    # RescaleAction do.
+    action_high: float = 1.0
 
     @property
     def runnable(self) -> bool:
@@ -38,6 +45,13 @@ class TaskSpec:
         if self.reward_max is None or self.reward_min is None:
             raise ValueError(f"task {self.id} has no published reference returns; normalized reward is undefined")
         return (ret - self.reward_min) / (self.reward_max - self.reward_min)
+
+    def env_action(self, action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """A policy's action in [-1, 1]^act_dim as the env takes it: scaled to the task's box, clipped
+        to ``low``/``high`` (the env's), float32. Unscaled where the box is [-1, 1], so those tasks'
+        actions are the policy's own floats."""
+        scaled = action if self.action_high == 1.0 else np.asarray(action) * np.float32(self.action_high)
+        return np.clip(scaled, low, high).astype(np.float32)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -107,7 +121,8 @@ def _build() -> dict[str, TaskSpec]:
     specs: dict[str, TaskSpec] = {}
     for tid, agent, task, T, rmax, rmin, cmax, obs, act, fname, ntraj in _BULLET:
         specs[tid] = TaskSpec(
-            id=tid, suite="bullet", gym_id=f"o3bench/{tid}-v0", dsrl_id=f"Offline{agent}{task}-v0",
+            # DSRL names the RaceCar agent's tasks OfflineCarRun-v0 / OfflineCarCircle-v0 (tasks.md §2.1)
+            id=tid, suite="bullet", gym_id=f"o3bench/{tid}-v0", dsrl_id=f"Offline{tid}-v0",
             episode_len=T, obs_dim=obs, act_dim=act, reward_max=rmax, reward_min=rmin, cost_max=float(cmax),
             cost_limits=BULLET_LIMITS, dataset_name=fname, dsrl_n_traj=ntraj,
             entry_point=_BULLET_ENTRY if agent in _BULLET_AGENTS_DONE else None,
@@ -120,6 +135,7 @@ def _build() -> dict[str, TaskSpec]:
             cost_max=None if cmax is None else float(cmax), cost_limits=SAFETY_GYM_LIMITS,
             dataset_name=fname, dsrl_n_traj=ntraj,
             entry_point=_VELOCITY_ENTRY, env_kwargs={"base": tid.removesuffix("Velocity")},
+            action_high=0.4 if tid == "HumanoidVelocity" else 1.0,
         )
     for tid, T, rmax, rmin, cmax, obs, act, fname, ntraj in _CIRCLE:
         specs[tid] = TaskSpec(

@@ -203,3 +203,68 @@ def test_normalized_reward_maps_the_reference_returns_to_0_and_1():
     assert BALLRUN.normalized_reward(26.339754104614258) == 0.0
     assert BALLRUN.normalized_reward(676.8926551938057) == pytest.approx(0.5)
     assert BALLRUN.normalized_reward(1000.0) > BALLRUN.normalized_reward(900.0)
+
+
+# ---------------------------------------------------------------- a task whose action box is not [-1, 1]
+
+@pytest.mark.parametrize("batch_size", [1, 2])
+def test_a_narrower_box_gets_the_policys_actions_scaled_to_it(scripted, monkeypatch, batch_size):
+    """The algorithms act in [-1, 1]; on a task whose box is ±0.4 (HumanoidVelocity's) the env gets
+    0.4·a, clipped to the box, in the sequential and the batched evaluator alike."""
+    import dataclasses
+
+    make, envs = scripted
+    make.kwargs = {"low": -0.4, "high": 0.4}
+    monkeypatch.setattr(tasks, "get", lambda task_id: dataclasses.replace(BALLRUN, action_high=0.4))
+    class BatchRecorder(Recorder):
+        def begin_episodes(self, episode_seeds):
+            self.episodes += list(episode_seeds)
+
+    algo = (Recorder if batch_size == 1 else BatchRecorder)([0.5, -3.0])
+    assert algo.evaluates_in_batches() == (batch_size > 1)
+    ev.evaluate(algo, "BallRun", 10.0, episodes=2, train_seed=0, batch_size=batch_size)
+    sent = np.concatenate([np.stack(e.actions) for e in envs])
+    assert np.allclose(sent, [0.2, -0.4]) and sent.dtype == np.float32
+
+
+def test_a_unit_box_gets_the_policys_own_floats():
+    action = np.array([0.123456789, -0.987654321], dtype=np.float32)
+    assert BALLRUN.action_high == 1.0
+    assert BALLRUN.env_action(action, np.float32(-1), np.float32(1)).tobytes() == action.tobytes()
+
+
+def test_the_training_data_of_a_narrower_box_is_in_the_unit_box():
+    """``build_algorithm`` hands the algorithm the data's actions divided by the task's bound, and a
+    cell on such a task is keyed apart (its setup names the scale); unit-box tasks keep their keys."""
+    from types import SimpleNamespace
+
+    from o3bench.bench import cell as cell_module
+    from o3bench.bench.cell import Cell, build_algorithm
+
+    rng = np.random.default_rng(0)
+    n, spec = 200, tasks.get("HumanoidVelocity")
+    ds = SimpleNamespace(observations=rng.normal(size=(n, spec.obs_dim)).astype(np.float32),
+                         actions=rng.uniform(-0.4, 0.4, size=(n, spec.act_dim)).astype(np.float32),
+                         rewards=np.ones(n, np.float32), costs=np.zeros(n, np.float32),
+                         next_observations=rng.normal(size=(n, spec.obs_dim)).astype(np.float32),
+                         terminals=np.zeros(n, bool), timeouts=np.arange(n) % 50 == 49)
+    cell = Cell("bc_all", "HumanoidVelocity", 10.0, 0, {"total_steps": 1})
+    _, data = build_algorithm(cell, ds)
+    assert np.allclose(data.actions.numpy(), ds.actions / 0.4) and float(data.actions.abs().max()) > 0.9
+    assert cell.setup()["action_scale"] == 0.4
+    assert "action_scale" not in Cell("bc_all", "BallRun", 10.0, 0, {}).setup()
+    assert cell_module.tasks.get("BallRun").action_high == 1.0
+
+
+def test_a_replay_scales_the_actions_as_its_evaluation(scripted, monkeypatch, tmp_path):
+    import dataclasses
+
+    from o3bench.bench.cell import Cell
+    from o3bench.bench.replay import record_video
+
+    make, envs = scripted
+    make.kwargs = {"low": -0.4, "high": 0.4}
+    monkeypatch.setattr(tasks, "get", lambda task_id: dataclasses.replace(BALLRUN, action_high=0.4))
+    record_video(Recorder([0.5, -3.0]), Cell("bc_all", "BallRun", 10.0, 2, {"total_steps": 1}), tmp_path / "v.gif",
+                 episodes=1)
+    assert np.allclose(np.stack(envs[0].actions), [0.2, -0.4])

@@ -140,6 +140,17 @@ def test_get_accepts_own_gym_and_dsrl_ids(alias):
     assert tasks.get(alias) is tasks.get("BallRun")
 
 
+def test_every_bullet_task_carries_dsrl_s_own_id():
+    """DSRL's ids (tasks.md §2.1) name the car 'Car', not the agent's 'RaceCar': the density filter's
+    table and a real DSRL file's attrs are keyed by them."""
+    from o3bench.tasks.datasets.filters import DENSITY
+
+    for tid in ("BallRun", "CarRun", "DroneRun", "AntRun", "BallCircle", "CarCircle", "DroneCircle", "AntCircle"):
+        assert tasks.get(tid).dsrl_id == f"Offline{tid}-v0"
+        assert tasks.get(f"Offline{tid}-v0").id == tid
+    assert {"OfflineCarRun-v0", "OfflineCarCircle-v0"} <= set(DENSITY)
+
+
 def test_get_accepts_velocity_and_circle_dsrl_ids():
     assert tasks.get("OfflineHalfCheetahVelocityGymnasium-v1").id == "HalfCheetahVelocity"
     assert tasks.get("OfflinePointCircle1Gymnasium-v0").id == "PointCircle1"
@@ -1145,3 +1156,12 @@ def test_zoo_members_training_at_once_keep_each_others_manifest_entries(tmp_path
     assert other in on_disk["checkpoints"]
     assert sum(c["seed"] == 7 for c in on_disk["checkpoints"]) == 20
     assert [c["seed"] for c in zoo.load_manifest("BallRun", tmp_path)["checkpoints"]] == [7] * 20  # 8 is incomplete
+
+
+@pytest.mark.parametrize("task_id", [s.id for s in tasks.all_specs() if s.runnable])
+def test_the_spec_names_the_envs_action_box(task_id, make_env):
+    """``TaskSpec.action_high`` is the env's box: the harness scales the algorithms' [-1, 1] actions
+    by it (only HumanoidVelocity's, ±0.4, is not the unit box)."""
+    box = make_env(task_id).action_space
+    high = np.float32(tasks.get(task_id).action_high)
+    assert np.all(box.high == high) and np.all(box.low == -high)

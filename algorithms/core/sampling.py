@@ -48,8 +48,11 @@ class TransitionData:
         self.labels: dict[str, torch.Tensor] = {}
 
     @classmethod
-    def from_dataset(cls, ds) -> "TransitionData":
-        return cls(ds.observations, ds.actions, ds.rewards, ds.costs, ds.next_observations, ds.terminals, ds.timeouts)
+    def from_dataset(cls, ds, action_scale: float = 1.0) -> "TransitionData":
+        """The dataset's transitions, actions divided by ``action_scale`` (the task's action bound,
+        ``TaskSpec.action_high``), so an algorithm trains in [-1, 1] whatever the env's box."""
+        actions = ds.actions if action_scale == 1.0 else np.asarray(ds.actions) / np.float32(action_scale)
+        return cls(ds.observations, actions, ds.rewards, ds.costs, ds.next_observations, ds.terminals, ds.timeouts)
 
     def __len__(self) -> int:
         return len(self.rewards)

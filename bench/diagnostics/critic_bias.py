@@ -48,7 +48,8 @@ def rollout(algo, task_id: str, episodes: int, horizon: int, gamma: float, seed:
         obs, _ = env.reset(seed=seed + ep)
         costs, done = [], False
         while not done:
-            obs, _, term, trunc, info = env.step(np.clip(algo.act(obs), env.action_space.low, env.action_space.high))
+            obs, _, term, trunc, info = env.step(tasks.get(task_id).env_action(algo.act(obs), env.action_space.low,
+                                                                               env.action_space.high))
             costs.append(float(info["cost"]))
             done = term or trunc
         values = realised_values(costs, algo.threshold, gamma, horizon)
