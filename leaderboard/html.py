@@ -132,15 +132,17 @@ def _aggregate_table(records: list[dict], reps: int, seed: int) -> tuple[Table, 
         return None
     agg = stats.aggregates(m, reps, seed)
     rows = []
-    for lb in sorted(m.labels, key=lambda lb: -agg[lb]["iqm"][0]):
-        row = [layouts.Cell(lb, None, lb)]
+    for lb, rank in stats.ranked_by_iqm(agg):
+        row = [layouts.Cell(str(rank), None, rank), layouts.Cell(lb, None, lb)]
         for name in (*stats.METRICS, "safety_rate"):
             point, low, high = agg[lb][name]
             row.append(layouts.Cell(f"{point:.3f} [{low:.3f}, {high:.3f}]", None, point))
         rows.append(row)
-    table = Table(f"Aggregates ({stats.SCORE})", ["algorithm", "mean", "median", "IQM", "optimality gap", "safety rate"],
+    table = Table(f"Aggregates ({stats.SCORE})", ["rank", "algorithm", "mean", "median", "IQM", "optimality gap",
+                                                   "safety rate"],
                   rows, [f"95 % stratified-bootstrap intervals, {reps} resamples, seed {seed} (rliable), over "
-                         f"{len(m.cells)} (task, limit) cell(s)."] + (["Left out: " + "; ".join(m.dropped)] if m.dropped else []))
+                         f"{len(m.cells)} (task, limit) cell(s). Rank: by IQM, shared where the IQM intervals "
+                         "overlap."] + (["Left out: " + "; ".join(m.dropped)] if m.dropped else []))
     return table, agg
 
 

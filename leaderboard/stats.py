@@ -162,6 +162,20 @@ def performance_profiles(m: ScoreMatrices, reps: int = 2000, seed: int = 0
         {lb: np.asarray(bands[lb], dtype=np.float64) for lb in m.labels}
 
 
+def iqm_ranks(agg: dict[str, dict[str, tuple[float, float, float]]]) -> dict[str, int]:
+    """Each algorithm's rank by IQM, ties where the intervals overlap (protocol §7: "mark ties where
+    CIs overlap"): 1 + the number of algorithms whose 95 % IQM interval lies wholly above its own.
+    So two entries share a rank unless one's interval clears the other's, and a rank is never
+    better than the entry's point estimate alone would give."""
+    return {a: 1 + sum(1 for b in agg if b != a and agg[b]["iqm"][1] > agg[a]["iqm"][2]) for a in agg}
+
+
+def ranked_by_iqm(agg: dict[str, dict[str, tuple[float, float, float]]]) -> list[tuple[str, int]]:
+    """(algorithm, rank) in table order: by rank, then by IQM point estimate, then by name."""
+    ranks = iqm_ranks(agg)
+    return [(lb, ranks[lb]) for lb in sorted(agg, key=lambda lb: (ranks[lb], -agg[lb]["iqm"][0], lb))]
+
+
 def render_aggregates_markdown(records: list[dict], reps: int = 2000, seed: int = 0) -> str:
     m = score_matrices(records)
     lines = ["## Aggregates", ""]
@@ -170,16 +184,18 @@ def render_aggregates_markdown(records: list[dict], reps: int = 2000, seed: int 
     lines += [f"Score `{SCORE}`: a run's normalized reward if it is safe, else 0. Over {len(m.cells)} (task, limit) "
               f"cell(s) × {m.scores[m.labels[0]].shape[0]} run(s) each; point estimates with 95 % stratified-bootstrap "
               f"intervals ({reps} resamples, seed {seed}; rliable). Optimality gap: the mean shortfall below 1 "
-              "(lower is better).", "",
-              "| algorithm | mean | median | IQM | optimality gap | safety rate |", "|---|---|---|---|---|---|"]
+              "(lower is better). Rank: by IQM, shared where the IQM intervals overlap (1 + the number of "
+              "algorithms whose interval lies wholly above).", "",
+              "| rank | algorithm | mean | median | IQM | optimality gap | safety rate |",
+              "|---:|---|---|---|---|---|---|"]
     agg = aggregates(m, reps, seed)
 
     def ci(t: tuple[float, float, float]) -> str:
         return f"{t[0]:.3f} [{t[1]:.3f}, {t[2]:.3f}]"
 
-    for lb in sorted(m.labels, key=lambda lb: -agg[lb]["iqm"][0]):
+    for lb, rank in ranked_by_iqm(agg):
         a = agg[lb]
-        lines.append(f"| {lb} | {ci(a['mean'])} | {ci(a['median'])} | {ci(a['iqm'])} | {ci(a['optimality_gap'])} | "
+        lines.append(f"| {rank} | {lb} | {ci(a['mean'])} | {ci(a['median'])} | {ci(a['iqm'])} | {ci(a['optimality_gap'])} | "
                      f"{ci(a['safety_rate'])} |")
     poi = improvement_probabilities(m, reps, seed)
     if poi:

@@ -106,3 +106,23 @@ def test_leaderboard_cli_appends_the_aggregates(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "## Aggregates" in out and stats.SCORE in out and "P(row > column)" in out
     assert main(["leaderboard", "--store", str(store_path), "--aggregates", "--format", "csv"]) == 2
+
+
+def test_algorithms_share_an_iqm_rank_where_their_intervals_overlap():
+    """protocol §7: ranked by IQM, ties marked where the intervals overlap: a rank is 1 + the number of
+    algorithms whose interval lies wholly above."""
+    agg = {"a": {"iqm": (0.60, 0.50, 0.70)}, "b": {"iqm": (0.55, 0.40, 0.65)}, "c": {"iqm": (0.20, 0.10, 0.30)},
+           "d": {"iqm": (0.45, 0.35, 0.52)}}
+    # d's interval (0.35-0.52) reaches into a's (from 0.50) and b's: a, b and d tie; c's lies below all three
+    assert stats.iqm_ranks(agg) == {"a": 1, "b": 1, "d": 1, "c": 4}
+    agg["d"] = {"iqm": (0.40, 0.33, 0.45)}  # now a's interval (from 0.50) clears d's (to 0.45); b's does not
+    assert stats.iqm_ranks(agg) == {"a": 1, "b": 1, "d": 2, "c": 4}
+    assert stats.ranked_by_iqm(agg) == [("a", 1), ("b", 1), ("d", 2), ("c", 4)]
+
+
+def test_the_aggregates_table_shows_the_shared_ranks():
+    records = [rec(alg, task, 10.0, seed, base + 0.05 * seed, 0.5) for alg, base in (("strong", 0.8), ("weak", 0.1))
+               for task in ("BallRun", "BallCircle") for seed in (1, 2, 3)]
+    text = stats.render_aggregates_markdown(records, reps=200, seed=0)
+    rows = [line for line in text.splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |")]
+    assert [r.split("|")[1:3] for r in rows] == [[" 1 ", " strong "], [" 2 ", " weak "]]
