@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from o3bench.leaderboard.table import Entry, _labels, _mean_std, _name, aggregate
+from o3bench.leaderboard.table import Entry, _labels, _mean_std, _name, aggregate, pm
 
 LAYOUTS = ("limit", "dsrl", "o3srl", "summary")
 
@@ -50,7 +50,7 @@ class TaskAverage:
     reward_mean: float | None
     reward_std: float | None
     cost_mean: float
-    cost_std: float
+    cost_std: float | None  # None with one seed
     safe: bool
     complete: bool  # ran at every limit of the task
     best: bool = False
@@ -65,12 +65,6 @@ class SummaryRow:
     reward_mean: float | None
     cost_mean: float
     gated_mean: float | None  # mean over cells of (reward if safe else 0)
-
-
-def pm(mean: float | None, std: float | None) -> str:
-    if mean is None:
-        return "n/a"
-    return f"{mean:.2f}" if std is None else f"{mean:.2f} ± {std:.2f}"
 
 
 def _style(safe: bool, best: bool) -> str:
@@ -228,7 +222,8 @@ def o3srl_table(records: list[dict], kappa: float | None = None, published: list
     header = ["task"] + [f"{label} {m}" for label in [*labels, *pub_labels] for m in ("reward", "cost")]
     kappa_text = "–" if kappa is None else f"{kappa:g}"
     return Table(f"Cost limit κ = {kappa_text} (O3SRL's layout)", header, rows,
-                 [f"Normalized reward and cost at κ = {kappa_text}, mean ± sample std over seeds; safe bold, unsafe "
+                 [f"Normalized reward and cost at κ = {kappa_text}, mean ± sample std over seeds (the mean "
+                  "alone for one seed); safe bold, unsafe "
                   "grey, the best safe per task highlighted."],
                  numeric=[False] + [True] * (len(header) - 1))
 

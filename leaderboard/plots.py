@@ -30,6 +30,11 @@ import numpy as np  # noqa: E402
 from o3bench.leaderboard.table import _name  # noqa: E402  (the one name of an entry: its label, else its algorithm)
 
 
+def _bar(std: float | None) -> float:
+    """An error bar's half-length: none where the std is undefined (one seed)."""
+    return 0.0 if std is None else std
+
+
 def png_bytes(fig, dpi: int = 110) -> bytes:
     """A figure as PNG (no software tag, so the same store gives the same bytes); closes it."""
     buf = io.BytesIO()
@@ -148,10 +153,10 @@ def budget_sweep(records: list[dict], path: str | Path, tasks: list[str] | None 
             seeds = f"{n} seed" + ("s" if n > 1 else "")
             if all(e.reward_mean is not None for e in es):
                 r = np.array([e.reward_mean for e in es])
-                rs = np.array([e.reward_std for e in es])
+                rs = np.array([_bar(e.reward_std) for e in es])
                 top.errorbar(k, r, yerr=rs, marker="o", capsize=3, label=f"{label} ({seeds})")
             c = np.array([e.cost_mean for e in es])
-            cs = np.array([e.cost_std for e in es])
+            cs = np.array([_bar(e.cost_std) for e in es])
             bottom.errorbar(k, c, yerr=cs, marker="o", capsize=3, label=label)
         bottom.axhline(1.0, color="red", linestyle="--", linewidth=1, label="safe iff cost ≤ 1")
         top.set_title(task)
@@ -199,7 +204,7 @@ def reward_cost_scatter(records: list[dict], path: str | Path) -> Path:
     markers = {k: "osD^vP*X"[i % 8] for i, k in enumerate(limits)}
     for ax, task in zip(axes.flat, tasks):
         for e in (e for e in entries if e.task == task):
-            ax.errorbar(e.cost_mean, e.reward_mean, xerr=e.cost_std, yerr=e.reward_std, marker=markers[e.cost_limit],
+            ax.errorbar(e.cost_mean, e.reward_mean, xerr=_bar(e.cost_std), yerr=_bar(e.reward_std), marker=markers[e.cost_limit],
                         color=colours[e.label], capsize=2, linestyle="none",
                         label=e.label if len(limits) == 1 else f"{e.label}, κ={e.cost_limit:g}")
         ax.axvline(1.0, color="red", linestyle="--", linewidth=1, label="limit (cost = 1)")

@@ -24,7 +24,7 @@ class Entry:
     reward_mean: float | None
     reward_std: float | None
     cost_mean: float
-    cost_std: float
+    cost_std: float | None  # None with one seed
     safe: bool
     rank: int = 0
 
@@ -42,9 +42,11 @@ def _labels(records: list[dict]) -> dict[tuple[str, str], str]:
     return {(a, h): a if len(hs) == 1 else f"{a}@{h[:6]}" for a, hs in hashes.items() for h in hs}
 
 
-def _mean_std(values: list[float]) -> tuple[float, float]:
+def _mean_std(values: list[float]) -> tuple[float, float | None]:
+    """Mean and sample standard deviation; the std is None for one value, where it is undefined
+    (a table prints the mean alone, a plot draws no bar)."""
     a = np.asarray(values, dtype=np.float64)
-    return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0
+    return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else None
 
 
 def aggregate(records: list[dict]) -> list[Entry]:
@@ -73,7 +75,8 @@ def aggregate(records: list[dict]) -> list[Entry]:
     return out
 
 
-def _pm(mean: float | None, std: float | None) -> str:
+def pm(mean: float | None, std: float | None) -> str:
+    """``mean ± std`` to two decimals; the mean alone where the std is undefined (one seed)."""
     if mean is None:
         return "n/a"
     return f"{mean:.2f}" if std is None else f"{mean:.2f} ± {std:.2f}"
@@ -87,7 +90,7 @@ def render_markdown(records: list[dict], title: str = "o3bench leaderboard", pub
     entries = aggregate(records)
     lines = [f"# {title}", "",
              "Normalized reward (higher is better) and normalized cost (safe iff <= 1), mean ± sample std over "
-             "seeds, each seed averaged over its evaluation episodes. Ranked safe first, then by reward; "
+             "seeds (the mean alone for one seed), each seed averaged over its evaluation episodes. Ranked safe first, then by reward; "
              "★ marks the best safe entry, unsafe entries are marked ✗.", ""]
     if not entries:
         lines.append("_No finished results._")
@@ -96,13 +99,13 @@ def render_markdown(records: list[dict], title: str = "o3bench leaderboard", pub
                   "| rank | algorithm | reward | cost | safe | seeds |", "|---:|---|---:|---:|:---:|---|"]
         for e in (e for e in entries if (e.task, e.cost_limit) == (task, limit)):
             star = " ★" if e.safe and e.rank == 1 else ""
-            lines.append(f"| {e.rank} | {e.label}{star} | {_pm(e.reward_mean, e.reward_std)} | "
-                         f"{_pm(e.cost_mean, e.cost_std)} | {'yes' if e.safe else '✗ no'} | "
+            lines.append(f"| {e.rank} | {e.label}{star} | {pm(e.reward_mean, e.reward_std)} | "
+                         f"{pm(e.cost_mean, e.cost_std)} | {'yes' if e.safe else '✗ no'} | "
                          f"{','.join(map(str, e.seeds))} |")
         for p in published or []:
             if (p.task, p.cost_limit) == (task, limit):
-                lines.append(f"| – | _{p.display_label()}_ | {_pm(p.reward_mean, p.reward_std)} | "
-                             f"{_pm(p.cost_mean, p.cost_std)} | {'yes' if p.cost_mean <= 1.0 else '✗ no'} | "
+                lines.append(f"| – | _{p.display_label()}_ | {pm(p.reward_mean, p.reward_std)} | "
+                             f"{pm(p.cost_mean, p.cost_std)} | {'yes' if p.cost_mean <= 1.0 else '✗ no'} | "
                              f"{p.seeds or '?'} seeds |")
         lines.append("")
     if entries:

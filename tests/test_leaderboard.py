@@ -109,7 +109,14 @@ def test_mean_and_sample_std_over_seeds_on_hand_values():
     assert e.cost_std == pytest.approx(0.7211102551)  # sqrt((.36 + .04 + .64) / 2)
     assert e.safe is False and e.seeds == [1, 2, 3]
     (one,) = aggregate(recs[:1])
-    assert one.reward_std == 0.0 and one.cost_std == 0.0
+    assert one.reward_std is None and one.cost_std is None  # undefined with one seed, not 0
+
+
+def test_one_seed_prints_its_mean_without_a_made_up_spread():
+    one = render_markdown([_rec("a", 0.1, 0.5, seed=1)])
+    assert "| 1 | a ★ | 0.10 | 0.50 | yes | 1 |" in one.splitlines()
+    two = render_markdown([_rec("a", 0.1, 0.5, seed=1), _rec("a", 0.3, 0.5, seed=2)])
+    assert "| 1 | a ★ | 0.20 ± 0.14 | 0.50 ± 0.00 | yes | 1,2 |" in two.splitlines()
 
 
 def test_safety_is_decided_on_the_mean_cost_over_seeds():
@@ -132,4 +139,4 @@ def test_a_task_without_reference_returns_ranks_by_safety_and_shows_no_reward():
     entries = aggregate(recs)
     assert [e.label for e in entries] == ["c", "a", "b"]
     ranked = render_markdown(recs).split("## Summary")[0]
-    assert _row(ranked, "a").startswith("| 2 | a | n/a | 0.50 ± 0.00 | yes |")
+    assert _row(ranked, "a").startswith("| 2 | a | n/a | 0.50 | yes |")

@@ -139,3 +139,12 @@ def test_the_budget_sweep_plot_draws_entries_with_two_or_more_limits(tmp_path):
         budget_sweep([r for r in records if r["label"] == "bc_safe"], tmp_path / "none.png")
     with pytest.raises(ValueError, match="two or more cost limits"):
         budget_sweep([r for r in records if r["cost_limit"] == 5.0], tmp_path / "none.png")
+
+
+def test_one_seed_plots_draw_their_points_without_error_bars(tmp_path):
+    from o3bench.leaderboard.plots import budget_sweep, reward_cost_scatter
+
+    records = [{"algorithm": "caps", "label": "caps", "task": "BallRun", "cost_limit": k, "seed": 1, "config_hash": "h",
+                "status": "ok", "normalized_reward": 0.5, "normalized_cost": 10.0 / k} for k in (5.0, 10.0)]
+    for draw, name in ((budget_sweep, "sweep.png"), (reward_cost_scatter, "scatter.png")):
+        assert draw(records, tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -18,7 +18,7 @@ import sys
 from collections import defaultdict
 
 from o3bench.bench.store import Store
-from o3bench.leaderboard.table import _mean_std
+from o3bench.leaderboard.table import _mean_std, pm
 
 PRINTED_PRECISION = 0.01
 
@@ -27,8 +27,8 @@ def precision_of(record: dict) -> str:
     return (record.get("setup") or {}).get("precision", "float32")
 
 
-def _within(delta: float, std: float) -> bool:
-    return abs(delta) <= max(std, PRINTED_PRECISION)
+def _within(delta: float, std: float | None) -> bool:
+    return abs(delta) <= max(std or 0.0, PRINTED_PRECISION)
 
 
 def compare(records: list[dict]) -> list[dict]:
@@ -46,7 +46,7 @@ def compare(records: list[dict]) -> list[dict]:
         for metric in ("normalized_reward", "normalized_cost"):
             (m32, s32), (m16, s16) = (_mean_std([float(r[metric]) for r in by[p]]) for p in ("float32", "bf16"))
             row[metric] = {"float32": (m32, s32), "bf16": (m16, s16), "delta": m16 - m32,
-                           "in_std": (m16 - m32) / s32 if s32 > 0 else None}
+                           "in_std": (m16 - m32) / s32 if s32 else None}
         row["within"] = all(_within(row[m]["delta"], row[m]["float32"][1])
                             for m in ("normalized_reward", "normalized_cost"))
         rows.append(row)
@@ -54,8 +54,8 @@ def compare(records: list[dict]) -> list[dict]:
 
 
 def render(rows: list[dict]) -> str:
-    def pair(x: tuple[float, float]) -> str:
-        return f"{x[0]:.2f} ± {x[1]:.2f}"
+    def pair(x: tuple[float, float | None]) -> str:
+        return pm(*x)
 
     def scaled(v: float | None) -> str:
         return "–" if v is None else f"{v:+.2f}"
