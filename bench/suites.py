@@ -147,11 +147,16 @@ def check_types(raw: dict, path: Path) -> None:
     if any(not math.isfinite(k) or k < 0 for k in raw["cost_limits"]):
         fail(f"cost_limits must be finite and >= 0, got {raw['cost_limits']}")
     for key, minimum, maximum in (("episodes", 1, MAX_EPISODES), ("eval_batch", 1, None), ("checkpoint_every", 1, None),
-                                  ("metrics_every", 0, None), ("dataset_seed", 0, 2**32 - 1)):
+                                  ("metrics_every", 0, None)):
         if key in raw and (not isinstance(raw[key], int) or isinstance(raw[key], bool) or raw[key] < minimum
                            or (maximum is not None and raw[key] > maximum)):
             fail(f"{key} must be a whole number >= {minimum}" + (f" and <= {maximum}" if maximum else "")
                  + f", got {raw[key]!r}")
+    if "dataset_seed" in raw:
+        from o3bench.tasks.datasets.builder import dataset_seed_problem
+
+        if problem := dataset_seed_problem(raw["dataset_seed"]):
+            fail(problem.replace("a dataset seed", "dataset_seed", 1))
     for key in ("description", "name"):
         if key in raw and not isinstance(raw[key], str):
             fail(f"{key} must be a string, got {raw[key]!r}")

@@ -29,6 +29,8 @@ def _suite(tmp_path, body: str):
     ('cost_limits = [10]\nseeds = [10]\ncheckpoint_every = 0\n', "checkpoint_every must be"),
     ('cost_limits = [10]\nseeds = [10]\nmetrics_every = -1\n', "metrics_every must be a whole number >= 0"),
     ('cost_limits = [10]\nseeds = [10]\neval_batch = 0\n', "eval_batch must be a whole number >= 1"),
+    ('cost_limits = [10]\nseeds = [10]\ndataset_seed = 999\n', "dataset_seed must be a whole number in 0..998"),
+    ('cost_limits = [10]\nseeds = [10]\ndataset_seed = -1\n', "dataset_seed must be a whole number in 0..998"),
     ('cost_limits = [10]\nseeds = [10]\nprecision = "fp16"\n', "precision 'fp16' is not one of float32, bf16"),
     ('cost_limits = [10]\nseeds = [10]\n[algorithm_config.bc_alll]\ntotal_steps = 5\n', "did you mean 'bc_all'"),
     ('cost_limits = [10]\nseeds = [10]\n[dataset]\nBallrun = "quick"\n', "BallRun"),
@@ -82,3 +84,21 @@ def test_cli_refuses_before_anything_runs(tmp_path, capsys, argv, needle):
     assert rc == 2
     assert needle in capsys.readouterr().err
     assert not store.exists()
+
+
+def test_no_dataset_rollout_shares_an_env_seed_with_an_evaluation_episode(capsys):
+    """A rollout's env seed is ``dataset_seed * EPISODE_SEED_STRIDE + i``; every evaluation episode's is
+    at least EVAL_SEED_BASE. With the largest accepted dataset seed and the largest build of any task,
+    the two ranges stay apart; a dataset seed past the range is refused before any rollout."""
+    from o3bench import tasks
+    from o3bench.bench.evaluate import EVAL_SEED_BASE, eval_seed
+    from o3bench.tasks.datasets import builder
+
+    most = max(int(-(-prof.oversample * (prof.n_traj or spec.dsrl_n_traj or builder.NO_DSRL_FILE_N_TRAJ) // 1))
+               for prof in builder.PROFILES.values() for spec in tasks.all_specs())
+    assert builder.MAX_DATASET_SEED * builder.EPISODE_SEED_STRIDE + most <= EVAL_SEED_BASE == eval_seed(0, 0)
+    for seed in (builder.MAX_DATASET_SEED + 1, -1, 1.0):
+        with pytest.raises(ValueError, match="a dataset seed must be a whole number in 0..998"):
+            builder.build("BallRun", "quick", seed, zoo_dir="/nonexistent")
+    assert main(["data", "build", "BallRun", "--seed", "5000"]) == 2
+    assert "dataset seed must be a whole number in 0..998" in capsys.readouterr().err

@@ -37,6 +37,12 @@ class Profile:
 # The full profile copies the DSRL file's trajectory count; a task DSRL has no file for
 # (HumanoidVelocity) gets this many.
 NO_DSRL_FILE_N_TRAJ = 1000
+# Rollout i of dataset seed s resets its env with seed s * EPISODE_SEED_STRIDE + i. The evaluator's
+# episode seeds start at 1_000_000_000 (bench.evaluate.EVAL_SEED_BASE), so dataset seeds stop at 998:
+# 998 * 1_000_003 plus any build's rollouts stays below it, and no evaluation episode replays a
+# start state the data was collected from.
+EPISODE_SEED_STRIDE = 1_000_003
+MAX_DATASET_SEED = 998
 
 PROFILES = {
     "quick": Profile("quick", n_traj=200, oversample=1.5, noise_levels=(0.0, 0.5, 1.0, 2.0)),
@@ -119,6 +125,14 @@ def is_current_build(path: Path, task_id: str, zoo_dir: Path | None = None) -> b
         return True  # no zoo here to rebuild from: keep the file
 
 
+def dataset_seed_problem(seed: object) -> str | None:
+    """Why ``seed`` cannot seed a dataset build, or None."""
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= MAX_DATASET_SEED:
+        return (f"a dataset seed must be a whole number in 0..{MAX_DATASET_SEED} (its rollouts' env seeds then "
+                f"stay below the evaluation episodes' seeds), got {seed!r}")
+    return None
+
+
 def dataset_path(task_id: str, profile: str, seed: int) -> Path:
     return data_dir() / "datasets" / f"{task_id}-{profile}-s{seed}.hdf5"
 
@@ -130,6 +144,8 @@ def build(task_id: str, profile: str = "quick", seed: int = 0, out: Path | None 
     spec = tasks.get(task_id)
     if profile not in PROFILES:
         raise ValueError(f"unknown dataset profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    if problem := dataset_seed_problem(seed):
+        raise ValueError(problem)
     prof = PROFILES[profile]
     zoo_dir = zoo_dir or zoo_data.zoo_dir(spec.id)
     manifest = zoo.load_manifest(spec.id, zoo_dir)
@@ -141,7 +157,7 @@ def build(task_id: str, profile: str = "quick", seed: int = 0, out: Path | None 
     for i in range(n_rollouts):
         policy = policies[i % len(policies)]
         noise = prof.noise_levels[(i // len(policies)) % len(prof.noise_levels)]
-        ep = rollout(env, policy, seed=seed * 1_000_003 + i, noise=noise)
+        ep = rollout(env, policy, seed=seed * EPISODE_SEED_STRIDE + i, noise=noise)
         ret, cost = float(ep["rewards"].sum()), float(ep["costs"].sum())
         if spec.cost_max is not None and cost > spec.cost_max:
             continue  # DSRL files keep episodes with cost <= cmax
