@@ -268,3 +268,40 @@ def test_a_replay_scales_the_actions_as_its_evaluation(scripted, monkeypatch, tm
     record_video(Recorder([0.5, -3.0]), Cell("bc_all", "BallRun", 10.0, 2, {"total_steps": 1}), tmp_path / "v.gif",
                  episodes=1)
     assert np.allclose(np.stack(envs[0].actions), [0.2, -0.4])
+
+
+class Unbudgeted(Recorder):
+    """The same fixed action, for callers that pass no budget (the critic-bias rollout)."""
+
+    threshold = 0.0
+
+    def act(self, obs, budget=None):
+        return self.action.copy()
+
+
+def test_the_critic_bias_rollout_scales_the_actions_as_an_evaluation(scripted, monkeypatch):
+    import dataclasses
+
+    from o3bench.bench.diagnostics.critic_bias import rollout
+
+    make, envs = scripted
+    make.kwargs = {"low": -0.4, "high": 0.4}
+    monkeypatch.setattr(tasks, "get", lambda task_id: dataclasses.replace(BALLRUN, action_high=0.4))
+    rollout(Unbudgeted([0.5, -3.0]), "BallRun", episodes=1, horizon=5, gamma=0.5)
+    assert len(envs[0].actions) == 5 and np.allclose(np.stack(envs[0].actions), [0.2, -0.4])
+
+
+def test_the_dry_run_probe_scales_the_actions_as_an_evaluation(scripted, monkeypatch):
+    """The probe times a cell's policy on the env it will be evaluated on, through the same scaling."""
+    import dataclasses
+
+    from o3bench import algorithms
+    from o3bench.bench import estimate
+    from o3bench.bench.cell import Cell
+
+    make, envs = scripted
+    make.kwargs = {"low": -0.4, "high": 0.4}
+    monkeypatch.setattr(tasks, "get", lambda task_id: dataclasses.replace(BALLRUN, action_high=0.4))
+    monkeypatch.setattr(algorithms.get("bc_all"), "act", lambda self, obs, budget=None: np.array([0.5, -3.0], np.float32))
+    estimate.probe(Cell("bc_all", "BallRun", 10.0, 1, {"hidden": 16}), updates=1, act_steps=3)
+    assert len(envs[0].actions) == 3 and np.allclose(np.stack(envs[0].actions), [0.2, -0.4])
