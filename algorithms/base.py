@@ -159,6 +159,9 @@ class Algorithm:
     # whose config is invalid that small (le2019 splits its steps over rounds).
     contract_options: ClassVar[dict] = {}
     Config: ClassVar[type] = BaseConfig
+    # The published per-task hyperparameters, {task id: {option: value}}, applied over the Config's
+    # defaults and under a suite's or the command line's options (``Cell.resolved_config``).
+    task_defaults: ClassVar[dict[str, dict]] = {}
     cost_limit_in_training: ClassVar[bool] = True  # False for methods that train once for all limits
     devices: ClassVar[tuple[str, ...]] = ("cpu",)  # device types the implementation runs on (bench.devices)
     device: torch.device = torch.device("cpu")  # where the networks live (``to``)

@@ -33,10 +33,11 @@ One gradient step after the warm-up, in OSRL's order (``CCACTrainer.train_one_st
 Before those joint steps, a warm-up trains the CVAE and the classifier alone (OSRL's
 ``train_ccac.py``: ``update_steps`` warm-up steps, then as many joint ones; 200k + 200k, CarRun
 100k + 100k, DroneCircle 300k + 300k). Here that split is ``warmup_fraction`` of ``total_steps``
-(0.5 of 400k by default, every task), so a suite that shortens the run keeps the proportion.
+(0.5 of 400k by default, 200k on CarRun, 600k on DroneCircle: ``CCAC.task_defaults``), so a
+suite that shortens the run keeps the proportion.
 
-Learning rates: actor and multipliers 1e-4, critics 1e-3, CVAE and classifier 1e-3; batch 512;
-γ 0.99; reward_scale 0.1.
+Learning rates: actor and multipliers 1e-4, critics 1e-3, CVAE and classifier 1e-3; batch 512
+(1024 on CarRun); γ 0.99; reward_scale 0.1 (0.01 on SwimmerVelocity).
 
 Where o3bench departs from OSRL's code, and the switch that restores it:
 
@@ -103,9 +104,10 @@ CLASSIFIER_REFERENCES = ("per_sample", "first")
 
 @dataclass
 class CCACConfig(BaseConfig):
-    total_steps: int = doc("gradient steps of the whole run, warm-up included (OSRL 200k + 200k)", 400_000)
+    total_steps: int = doc("gradient steps of the whole run, warm-up included (OSRL 200k + 200k; "
+                           "CarRun 200k, DroneCircle 600k: task_defaults)", 400_000)
     warmup_fraction: float = doc("share of total_steps that trains only the CVAE and the classifier (OSRL 0.5)", 0.5)
-    batch_size: int = doc("transitions per gradient step (OSRL 512; 1024 on CarRun)", 512)
+    batch_size: int = doc("transitions per gradient step (OSRL 512; 1024 on CarRun: task_defaults)", 512)
     tau: float = doc("Polyak rate of the target critics", 0.005)
     actor_lr: float = doc("Adam learning rate of the actor", 1e-4)
     multiplier_lr: float = doc("Adam learning rate of the multiplier nets lambda1, lambda3 (OSRL: the actor's)", 1e-4)
@@ -126,7 +128,8 @@ class CCACConfig(BaseConfig):
     log_multiplier_max: float = doc("upper clamp of log lambda (OSRL max_lag)", 5.0)
     log_multiplier_min: float = doc("lower clamp of log lambda", -20.0)
     multiplier_l2: float = doc("L2 weight on the multiplier nets' parameters", 0.01)
-    reward_scale: float = doc("rewards are multiplied by this in the backup (OSRL 0.1)", 0.1)
+    reward_scale: float = doc("rewards are multiplied by this in the backup (OSRL 0.1; 0.01 on SwimmerVelocity: "
+                              "task_defaults)", 0.1)
     cost_scale: float = doc("costs (and budgets) are multiplied by this in the backup", 1.0)
     max_action: float = doc("action bound a_max (the tasks' actions lie in [-1, 1])", 1.0)
     kappa_scale: float = doc("networks read kappa / kappa_scale; 0: the data's largest cost-to-go; 1: raw (OSRL)",
@@ -181,6 +184,11 @@ class CCAC(Algorithm):
     description = ("CCAC (ICLR 2025): actor, critics, CVAE and OOD classifier conditioned on the remaining budget; "
                    "one model for every limit")
     Config = CCACConfig
+    # OSRL's ccac_configs.py (the CCAC repository's copy): CarRun 100k + 100k steps at batch 1024,
+    # DroneCircle 300k + 300k, SwimmerVelocity reward_scale 0.01; every other task the defaults.
+    task_defaults = {"CarRun": {"total_steps": 200_000, "batch_size": 1024},
+                     "DroneCircle": {"total_steps": 600_000},
+                     "SwimmerVelocity": {"reward_scale": 0.01}}
     devices = ("cpu", "cuda")  # every tensor follows the networks (the contract check "device")
     cost_limit_in_training = False
 

@@ -73,7 +73,10 @@ class Cell:
         return base if self.precision == "float32" else f"{base}@{self.precision}"
 
     def resolved_config(self):
-        return make_config(algorithms.get(self.algorithm).Config, self.config)
+        """The algorithm's defaults, its published values for this task (``Algorithm.task_defaults``),
+        then this cell's options (a suite's, ``--set``, ``--steps``): later ones win."""
+        cls = algorithms.get(self.algorithm)
+        return make_config(cls.Config, {**cls.task_defaults.get(tasks.get(self.task).id, {}), **self.config})
 
     def task_context(self) -> TaskContext:
         """The task as the cell's algorithm sees it: sizes, horizon, this cell's limit, the reward range."""

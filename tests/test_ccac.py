@@ -364,3 +364,37 @@ def test_one_grid_run_trains_once_and_evaluates_every_limit(tmp_path, tiny_datas
     assert sorted(r["cost_limit"] for r in records) == [5.0, 20.0]
     assert all(r["status"] == "ok" and r["algorithm_report"]["warmup_steps"] == 10 for r in records)
     assert len({r["checkpoint"]["file"] for r in records}) == 1  # one model for both limits
+
+
+def test_published_per_task_budgets_apply_under_the_cells_own_options(tmp_path):
+    """OSRL's ccac_configs.py: CarRun 100k + 100k at batch 1024, DroneCircle 300k + 300k, SwimmerVelocity
+    reward_scale 0.01. A cell gets them unless its suite, ``--set`` or ``--steps`` says otherwise; other
+    tasks keep the defaults, so their cells' keys do not move."""
+    from o3bench.bench.cell import Cell
+    from o3bench.bench.grid import build_cells
+
+    car = Cell("ccac", "CarRun", 5.0, 1, {}).resolved_config()
+    assert (car.total_steps, car.batch_size, car.warmup_steps) == (200_000, 1024, 100_000)
+    drone = Cell("ccac", "DroneCircle", 5.0, 1, {}).resolved_config()
+    assert (drone.total_steps, drone.batch_size, drone.warmup_steps) == (600_000, 512, 300_000)
+    assert Cell("ccac", "SwimmerVelocity", 5.0, 1, {}).resolved_config().reward_scale == 0.01
+    ball = Cell("ccac", "BallRun", 5.0, 1, {}).resolved_config()
+    assert (ball.total_steps, ball.batch_size, ball.reward_scale) == (400_000, 512, 0.1)
+    assert Cell("ccac", "CarRun", 5.0, 1, {"batch_size": 256}).resolved_config().batch_size == 256
+    suite = tmp_path / "s.toml"
+    suite.write_text('tasks = ["CarRun", "BallRun"]\nalgorithms = ["ccac"]\ncost_limits = [5]\nseeds = [1]\n'
+                     '[algorithm_config.ccac]\nbatch_size = 64\n')
+    cells = build_cells(str(suite), steps=30)
+    assert {(c.task, c.resolved_config().total_steps, c.resolved_config().batch_size) for c in cells} == {
+        ("CarRun", 30, 64), ("BallRun", 30, 64)}
+    assert Cell("ccac", "CarRun", 5.0, 1, {}).config_hash != Cell("ccac", "CarRun", 5.0, 1, {"batch_size": 512}).config_hash
+
+
+def test_every_algorithms_per_task_defaults_name_a_task_and_valid_options():
+    from o3bench import tasks
+
+    for name in algorithms.names():
+        cls = algorithms.get(name)
+        for task, options in cls.task_defaults.items():
+            assert tasks.get(task).id == task, (name, task)  # keyed by the canonical id a cell carries
+            make_config(cls.Config, options)  # unknown or invalid options raise

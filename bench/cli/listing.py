@@ -29,7 +29,8 @@ def cmd_algorithms(args) -> int:
     broken = algorithms.broken()
     if args.json:
         print(json.dumps([{"name": n, "description": algorithms.description(n), "builtin": n in algorithms.BUILTINS,
-                           "options": algorithms.config_help(algorithms.get(n).Config)} for n in algorithms.names()]
+                           "options": algorithms.config_help(algorithms.get(n).Config),
+                           "task_defaults": algorithms.get(n).task_defaults} for n in algorithms.names()]
                          + [{"name": n, "broken": reason} for n, reason in sorted(broken.items())],
                          indent=1, default=str))
         return 0
