@@ -48,6 +48,7 @@ def _rows(algorithm: str, source: str, kappa: float | None, limits: tuple[float,
 
 O3SRL_TABLE2 = "O3SRL (NeurIPS 2025) Table 2, as given in the authors' rebuttal"
 CCAC_REBUTTAL = "O3SRL rebuttal, CCAC at the Table 2 setting"
+SAFETY_GYM_REBUTTAL = "O3SRL rebuttal, Safety-Gymnasium at κ = 10 (following FISOR's setup)"
 CAPS_TABLE3 = "CAPS (AAAI 2025) Supplementary Table 3, averaged over κ ∈ {10, 20, 40}"
 CAPS_TABLE4 = "CAPS (AAAI 2025) Supplementary Table 4, averaged over κ ∈ {10, 20, 40}"
 
@@ -71,6 +72,42 @@ BallCircle 0.47 0.38 10.19 17.65
 CarCircle 0.70 0.01 1.61 0.51
 DroneCircle 0.43 0.04 0.06 0.07
 AntCircle 0.49 0.07 0.02 0.03
+""")
+    + _rows("O3SRL", SAFETY_GYM_REBUTTAL, 10.0, None, 3, """
+PointCircle1 0.53 0.02 1.31 0.62
+PointCircle2 0.52 0.04 0.55 0.41
+AntVelocity 0.45 0.43 0.05 0.06
+HalfCheetahVelocity 0.93 0.02 0.00 0.00
+HopperVelocity 0.51 0.31 0.20 0.35
+SwimmerVelocity 0.05 0.02 0.00 0.01
+Walker2dVelocity 0.77 0.02 0.02 0.02
+""")
+    + _rows("CAPS", SAFETY_GYM_REBUTTAL, 10.0, None, 3, """
+PointCircle1 0.31 0.05 0.94 1.53
+PointCircle2 0.44 0.06 0.10 0.09
+AntVelocity 0.87 0.04 0.19 0.06
+HalfCheetahVelocity 0.86 0.01 0.27 0.07
+HopperVelocity 0.29 0.14 1.61 1.53
+SwimmerVelocity 0.38 0.10 2.11 3.01
+Walker2dVelocity 0.78 0.01 0.08 0.07
+""")
+    + _rows("FISOR", SAFETY_GYM_REBUTTAL, 10.0, None, 3, """
+PointCircle1 0.43 0.05 14.93 4.24
+PointCircle2 0.76 0.05 18.02 4.17
+AntVelocity 0.89 0.01 0.00 0.00
+HalfCheetahVelocity 0.89 0.01 0.00 0.00
+HopperVelocity 0.12 0.03 0.90 1.07
+SwimmerVelocity -0.02 0.05 0.23 0.20
+Walker2dVelocity 0.51 0.03 1.92 0.57
+""")
+    + _rows("CCAC", SAFETY_GYM_REBUTTAL, 10.0, None, 3, """
+PointCircle1 0.57 0.08 6.65 3.51
+PointCircle2 0.03 0.75 3.99 4.30
+AntVelocity -1.01 0.00 0.00 0.00
+HalfCheetahVelocity 0.91 0.04 0.97 0.12
+HopperVelocity -0.01 0.02 0.00 0.00
+SwimmerVelocity 0.06 0.25 0.91 1.57
+Walker2dVelocity 0.40 0.17 5.20 1.16
 """)
     + _rows("CAPS(IQL)", CAPS_TABLE3, None, (10.0, 20.0, 40.0), 3, """
 BallRun 0.19 - 0.94 -

@@ -23,7 +23,9 @@ def test_the_transcribed_rows_are_the_papers_numbers():
     assert by[("CCAC", "CarRun")].cost_mean == 24.57 and by[("CCAC", "CarRun")].cost_std == 20.94
     assert by[("CAPS(IQL)", "AntCircle")].limits == (10.0, 20.0, 40.0)
     assert by[("CAPS(SAC+BC)", "DroneRun")].reward_mean == 0.54 and by[("CAPS(SAC+BC)", "DroneRun")].reward_std is None
-    assert len(PUBLISHED) == 32 and {p.task for p in published_rows({"BallRun"})} == {"BallRun"}
+    assert by[("FISOR", "PointCircle2")].cost_mean == 18.02 and by[("CCAC", "AntVelocity")].reward_mean == -1.01
+    assert by[("O3SRL", "SwimmerVelocity")].cost_std == 0.01 and by[("CAPS", "HopperVelocity")].cost_limit == 10.0
+    assert len(PUBLISHED) == 60 == len(by) and {p.task for p in published_rows({"BallRun"})} == {"BallRun"}
 
 
 def test_published_rows_are_listed_unranked_under_the_mark():
