@@ -97,7 +97,18 @@ def _algorithm_hash(cell: Cell) -> str:
 
 def probe(cell: Cell, updates: int = 3, act_steps: int = 50, device: str = "cpu") -> Rates:
     """Time ``updates`` gradient steps on random batches and ``act_steps`` actions on the task's env,
-    on ``device`` (its clock: ``_clock``)."""
+    on ``device`` (its clock: ``_clock``), on one torch thread as a cell runs (``cell.run_cell``):
+    with more, idle threads' spinning counts as CPU time and a loaded machine reads several times
+    slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _probe(cell, updates, act_steps, device)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _probe(cell: Cell, updates: int, act_steps: int, device: str) -> Rates:
     from o3bench import algorithms
     from o3bench import tasks
     from o3bench.algorithms.base import BudgetState

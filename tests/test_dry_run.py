@@ -156,3 +156,22 @@ def test_the_probe_runs_on_the_run_device():
         rates = estimate.probe(Cell("bc_all", "BallRun", 10.0, 1, {"hidden": 16}), updates=2, act_steps=2,
                                device=str(device))
     assert rates.source == "probe on lazy" and rates.steps_per_s > 0 and rates.episode_seconds > 0
+
+
+def test_the_probe_times_on_one_thread_as_a_cell_runs(monkeypatch):
+    """A cell trains on one torch thread; the probe must too (more threads' spinning reads as CPU
+    time), and it gives the caller its thread count back."""
+    from o3bench import algorithms
+    from o3bench.bench import estimate
+    from o3bench.bench.cell import Cell
+
+    cls = algorithms.get("bc_all")
+    seen, update = [], cls.update
+    monkeypatch.setattr(cls, "update", lambda self, batch: (seen.append(torch.get_num_threads()), update(self, batch))[1])
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        estimate.probe(Cell("bc_all", "BallRun", 10.0, 1, {"hidden": 16}), updates=2, act_steps=2)
+        assert seen and set(seen) == {1} and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
