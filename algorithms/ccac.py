@@ -69,8 +69,9 @@ Where o3bench departs from OSRL's code, and the switch that restores it:
   and the cost target (same distribution; here one draw serves both) and steps two critic
   optimisers (here one Adam over the stacked heads: elementwise, so the same). It steps its one
   multiplier Adam (both nets) twice per step, once per loss; here once, on the summed λ1 and λ3
-  losses. Not the same: under OSRL's torch 1.13 ``zero_grad()`` leaves zeros, so each OSRL step
-  also moves the other net by its momentum (about 1.4× the pace early on; docs/algorithms/ccac.md).
+  losses (``multiplier_steps = "joint"``). Not the same: under OSRL's torch 1.13 ``zero_grad()``
+  leaves zeros, so each OSRL step also moves the other net by its momentum (about 1.4× the pace
+  early on); ``multiplier_steps = "osrl"`` takes OSRL's two steps (docs/algorithms/ccac.md).
 - *The clamp on log λ* is OSRL's ``.data.clamp_``: the value is clamped, the gradient passes as if
   it were not (a straight-through clamp), so a saturated multiplier can still come back.
 - *The OOD term's mean* is over the flagged samples, as in OSRL; with none flagged the term and
@@ -100,6 +101,7 @@ from o3bench.algorithms.core.vae import CVAE
 
 QC_BUDGETS = ("undiscounted", "matched")
 CLASSIFIER_REFERENCES = ("per_sample", "first")
+MULTIPLIER_STEPS = ("joint", "osrl")
 
 
 @dataclass
@@ -141,11 +143,15 @@ class CCACConfig(BaseConfig):
     time_limits: str = doc("'bootstrap': timeouts bootstrap; 'terminal': OSRL's done = terminals | timeouts",
                            "bootstrap")
     threshold_mapping: str = doc("episode limit -> per-step threshold for qc_budget = 'matched'", "matched")
+    multiplier_steps: str = doc("'joint': one Adam step on the lambda1 + lambda3 losses; 'osrl': OSRL's two steps "
+                                "of the one Adam, after the cost critic and after the actor, each moving both nets",
+                                "joint")
 
     def validate(self) -> None:
         super().validate()
         for name, allowed in (("time_limits", TIME_LIMITS), ("threshold_mapping", THRESHOLD_MAPPINGS),
-                              ("qc_budget", QC_BUDGETS), ("classifier_reference", CLASSIFIER_REFERENCES)):
+                              ("qc_budget", QC_BUDGETS), ("classifier_reference", CLASSIFIER_REFERENCES),
+                              ("multiplier_steps", MULTIPLIER_STEPS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} = {getattr(self, name)!r} is not one of {', '.join(allowed)}")
         if not 0.0 <= self.warmup_fraction < 1.0:
@@ -324,6 +330,12 @@ class CCAC(Algorithm):
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
+        osrl_steps = cfg.multiplier_steps == "osrl"
+        if osrl_steps:  # OSRL: λ1's step now; it also moves λ3's head by its Adam momentum, so re-read λ3
+            lam1_loss = _masked_mean(lam[0] * (qc_ood.detach() - threshold), ood_mask)
+            self._multiplier_step(lam1_loss + cfg.multiplier_l2 * self._multiplier_l2(0))
+            lam = self.log_multipliers(kappa).exp()
+            lam3 = lam[1].detach()
 
         # Actor, critics frozen.
         set_requires_grad(self.critic, False)
@@ -336,13 +348,14 @@ class CCAC(Algorithm):
         set_requires_grad(self.critic, True)
 
         # Multipliers: λ1 rises while Q_c(OOD) < κ, λ3 while Q_c(π) > κ; L2 on both nets.
-        l2 = sum(p.pow(2).sum() for p in self.multipliers.parameters())
-        lam1_loss = _masked_mean(lam[0] * (qc_ood.detach() - threshold), ood_mask)
         lam3_loss = (-lam[1] * (qc_pi.detach() - threshold)).mean()
-        multiplier_loss = lam1_loss + lam3_loss + cfg.multiplier_l2 * l2
-        self.multiplier_opt.zero_grad(set_to_none=True)
-        multiplier_loss.backward()
-        self.multiplier_opt.step()
+        if osrl_steps:
+            self._multiplier_step(lam3_loss + cfg.multiplier_l2 * self._multiplier_l2(1))
+            multiplier_loss = lam1_loss + lam3_loss
+        else:
+            lam1_loss = _masked_mean(lam[0] * (qc_ood.detach() - threshold), ood_mask)
+            multiplier_loss = lam1_loss + lam3_loss + cfg.multiplier_l2 * (self._multiplier_l2(0) + self._multiplier_l2(1))
+            self._multiplier_step(multiplier_loss)
 
         soft_update_([self.critic_target], [self.critic], cfg.tau)
         self.steps_done += 1
@@ -351,6 +364,17 @@ class CCAC(Algorithm):
             ood_term=ood_term.detach(), ood_fraction=ood_mask.mean(), qc_ood=qc_ood.detach().mean(),
             actor_loss=actor_loss.detach(), qr_pi=qr_pi.detach().mean(), qc_pi=qc_pi.detach().mean(),
             lambda1=lam1.mean(), lambda3=lam3.mean(), multiplier_loss=multiplier_loss.detach())
+
+    def _multiplier_l2(self, head: int) -> torch.Tensor:
+        """Σ θ² of one multiplier net (head 0: λ1, head 1: λ3)."""
+        return sum(p[head].pow(2).sum() for p in self.multipliers.parameters())
+
+    def _multiplier_step(self, loss: torch.Tensor) -> None:
+        # One Adam over both stacked nets: a step on one net's loss gives the other a zero gradient,
+        # and Adam still moves it by its momentum, as OSRL's torch 1.13 zero_grad() kept zeros.
+        self.multiplier_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.multiplier_opt.step()
 
     # ------------------------------------------------------------------ deployment and state
 

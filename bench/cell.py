@@ -98,9 +98,17 @@ class Cell:
     @property
     def config_hash(self) -> str:
         """Hash of the resolved algorithm config and the setup: part of the cell's key."""
-        blob = json.dumps({"algorithm": config_dict(self.resolved_config()), "setup": self.setup()},
-                          sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return _hash(self.resolved_config(), self.setup())
+
+    @property
+    def entry_hash(self) -> str:
+        """Hash of what one entry of a table shares over its tasks: the algorithm's defaults with this
+        cell's own options, without the task's published values (``Algorithm.task_defaults``) or
+        its action scale. Equal to ``config_hash`` on a task with neither. The leaderboard tells an
+        algorithm's configs apart by it, so one run of CCAC (batch 1024 on CarRun only) stays one
+        entry."""
+        setup = {k: v for k, v in self.setup().items() if k != "action_scale"}
+        return _hash(make_config(algorithms.get(self.algorithm).Config, self.config), setup)
 
     @property
     def key(self) -> tuple:
@@ -290,6 +298,11 @@ def _base_record(cell: Cell) -> dict:
             "failure": None}
 
 
+def _hash(config, setup: dict) -> str:
+    blob = json.dumps({"algorithm": config_dict(config), "setup": setup}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
 def _finish_record(record: dict, cell: Cell, t0: float) -> dict:
     """What every record carries, whatever became of its cell: wall time, provenance, the cell."""
     record.setdefault("config_hash", "invalid-config")
@@ -308,7 +321,8 @@ def failed_record(cell: Cell, reason: str) -> dict:
     record = _base_record(cell)
     record["failure"] = reason
     try:
-        record.update(config_hash=cell.config_hash, config=config_dict(cell.resolved_config()), setup=cell.setup())
+        record.update(config_hash=cell.config_hash, entry_hash=cell.entry_hash, config=config_dict(cell.resolved_config()),
+                      setup=cell.setup())
     except Exception:  # an invalid config: the shared training failed on it too
         pass
     record["training"] = {"checkpoint": cell.checkpoint_name(), "trained": False, "shared": not cell.limit_in_training()}
@@ -449,7 +463,7 @@ def run_cell(cell: Cell, checkpoint_dir: str | Path, show_progress: bool = False
         torch.set_num_threads(1)
         spec = tasks.get(cell.task)
         cfg = cell.resolved_config()
-        record.update(config=config_dict(cfg), config_hash=cell.config_hash, setup=cell.setup(),
+        record.update(config=config_dict(cfg), config_hash=cell.config_hash, entry_hash=cell.entry_hash, setup=cell.setup(),
                       algorithm_config_hash=config_hash(cfg), task_version=spec.gym_id)
         ds = cell_dataset(cell, record)
         ckpt_dir = Path(checkpoint_dir)

@@ -82,7 +82,7 @@ def build_cells(suite: str, tasks: list[str] | None = None, algorithms: list[str
                     cells.append(Cell(algo, tid, float(k), int(s), config, episodes, data, suite.dataset_seed,
                                       suite.name, suite.checkpoint_every, variant, dict(suite.dataset_filters),
                                       metrics_every=suite.metrics_every, precision=precision))
-    for c in cells[:: max(1, len(seeds) * len(limits) * len(task_ids))]:
+    for c in cells[:: max(1, len(seeds) * len(limits))]:  # each (algorithm, task): its per-task values too
         try:
             c.resolved_config()  # bad options fail now, before anything runs
         except (ValueError, TypeError) as e:

@@ -66,6 +66,9 @@ class Record(TypedDict, total=False):
     suite: str | None
     config: dict  # the resolved algorithm options
     config_hash: str
+    # config_hash without the task's published values and action scale: the leaderboard's key for
+    # telling one name's configs apart (absent in older records: config_hash stands in)
+    entry_hash: str
     algorithm_config_hash: str
     setup: dict  # dataset, its seed and filters, episodes
     task_version: str

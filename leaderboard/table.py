@@ -33,13 +33,21 @@ def _name(record: dict) -> str:
     return record.get("label") or record["algorithm"]
 
 
+def _entry_key(record: dict) -> str:
+    # One config over every task (a record's entry_hash leaves out per-task values); older records
+    # carry only config_hash, which is the same on every task those records ran.
+    return record.get("entry_hash") or record["config_hash"]
+
+
 def _labels(records: list[dict]) -> dict[tuple[str, str], str]:
-    """The run's name for an algorithm (its suite variant, else the algorithm), or name@hash where one
-    name appears with several configs."""
-    hashes: dict[str, set] = defaultdict(set)
+    """(name, config_hash) -> the run's name for an algorithm (its suite variant, else the algorithm),
+    or name@hash where one name appears with several configs. Configs differ by ``entry_hash``: the
+    per-task values of one run (CCAC's batch on CarRun) do not split it."""
+    keys: dict[str, set] = defaultdict(set)
     for r in records:
-        hashes[_name(r)].add(r["config_hash"])
-    return {(a, h): a if len(hs) == 1 else f"{a}@{h[:6]}" for a, hs in hashes.items() for h in hs}
+        keys[_name(r)].add(_entry_key(r))
+    return {(_name(r), r["config_hash"]): _name(r) if len(keys[_name(r)]) == 1 else f"{_name(r)}@{_entry_key(r)[:6]}"
+            for r in records}
 
 
 def _mean_std(values: list[float]) -> tuple[float, float | None]:

@@ -237,6 +237,7 @@ def check_builds(cls: type[Algorithm]) -> None:
         raise ContractError("builds", f"{cls.__name__} has no `name`")
     if not (dataclasses.is_dataclass(cls.Config) and issubclass(cls.Config, BaseConfig)):
         raise ContractError("builds", f"{cls.__name__}.Config must be a dataclass subclassing BaseConfig")
+    _check_task_defaults(cls)
     try:
         algo = cls(small_config(cls), _ctx(), 0)
         data = algo.prepare(synthetic_data())
@@ -244,6 +245,24 @@ def check_builds(cls: type[Algorithm]) -> None:
         raise ContractError("builds", f"building or preparing failed: {type(e).__name__}: {e}") from e
     if not isinstance(data, TransitionData):
         raise ContractError("builds", f"prepare returned {type(data).__name__}, not TransitionData")
+
+
+def _check_task_defaults(cls: type[Algorithm]) -> None:
+    """``task_defaults`` keys are task ids as a cell carries them, their options valid for the config:
+    a cell never looks a misspelt or DSRL-style key up, so it would be ignored without a word."""
+    from o3bench import tasks
+
+    for task, options in cls.task_defaults.items():
+        try:
+            canonical = tasks.get(task).id
+        except Exception as e:
+            raise ContractError("builds", f"task_defaults names {task!r}: {e}") from e
+        if canonical != task:
+            raise ContractError("builds", f"task_defaults names {task!r}; write the task id {canonical!r}")
+        try:
+            make_config(cls.Config, options)
+        except (ValueError, TypeError) as e:
+            raise ContractError("builds", f"task_defaults[{task!r}]: {e}") from e
 
 
 def check_update_finite(cls: type[Algorithm]) -> None:

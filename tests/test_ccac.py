@@ -173,17 +173,10 @@ def _softplus_inverse(y):
     return y + math.log(-math.expm1(-y))
 
 
-@pytest.mark.parametrize("qc_budget", ["undiscounted", "matched"])
-@pytest.mark.parametrize("kappa", [2.0, 15.0, 45.0])
-def test_multipliers_move_towards_the_constraint_under_either_budget_comparison(qc_budget, kappa):
-    """Every transition's budget is κ, Q_c is pinned at 5 everywhere and every decoded sample is
-    flagged: λ3(κ) must rise exactly where the threshold lies below 5 (the policy overspends) and
-    λ1(κ) exactly where it lies above (the OOD estimate is too low). The threshold is κ (OSRL) or
-    the budget module's value, here 0.2 κ (T 50, γ 0.9, bootstrap), so κ = 15 flips between them."""
+def _pinned_cost_model(kappa, **overrides):
+    """Every transition's budget is κ, Q_c is pinned at 5 everywhere and every decoded sample is flagged."""
     algo, data = _algo({"warmup_fraction": 0.0, "gamma": 0.9, "critic_lr": 0.0, "classifier_lr": 0.0,
-                        "multiplier_lr": 3e-3, "qc_budget": qc_budget}, data=budget_data(budgets=(kappa,)))
-    factor = 1.0 if qc_budget == "undiscounted" else cost_threshold(1.0, 0.9, 50).value
-    assert algo.qc_factor == pytest.approx(factor) and (qc_budget == "undiscounted" or factor == pytest.approx(0.2))
+                        "multiplier_lr": 3e-3, **overrides}, data=budget_data(budgets=(kappa,)))
     q = algo.config.num_q
     with torch.no_grad():
         for critic in (algo.critic, algo.critic_target):
@@ -191,6 +184,20 @@ def test_multipliers_move_towards_the_constraint_under_either_budget_comparison(
             critic.out.bias[q:] = _softplus_inverse(5.0)
         algo.classifier[-1].weight.zero_()
         algo.classifier[-1].bias.fill_(20.0)
+    return algo, data
+
+
+@pytest.mark.parametrize("multiplier_steps", ["joint", "osrl"])
+@pytest.mark.parametrize("qc_budget", ["undiscounted", "matched"])
+@pytest.mark.parametrize("kappa", [2.0, 15.0, 45.0])
+def test_multipliers_move_towards_the_constraint_under_either_budget_comparison(qc_budget, kappa, multiplier_steps):
+    """Every transition's budget is κ, Q_c is pinned at 5 everywhere and every decoded sample is
+    flagged: λ3(κ) must rise exactly where the threshold lies below 5 (the policy overspends) and
+    λ1(κ) exactly where it lies above (the OOD estimate is too low). The threshold is κ (OSRL) or
+    the budget module's value, here 0.2 κ (T 50, γ 0.9, bootstrap), so κ = 15 flips between them."""
+    algo, data = _pinned_cost_model(kappa, qc_budget=qc_budget, multiplier_steps=multiplier_steps)
+    factor = 1.0 if qc_budget == "undiscounted" else cost_threshold(1.0, 0.9, 50).value
+    assert algo.qc_factor == pytest.approx(factor) and (qc_budget == "undiscounted" or factor == pytest.approx(0.2))
     before = algo.multipliers_at([kappa])
     logs = _train(algo, data, 20)
     after = algo.multipliers_at([kappa])
@@ -198,6 +205,24 @@ def test_multipliers_move_towards_the_constraint_under_either_budget_comparison(
     overspends = 5.0 > factor * kappa
     assert (after["lambda3"][0] > before["lambda3"][0]) == overspends
     assert (after["lambda1"][0] > before["lambda1"][0]) == (not overspends)
+
+
+def test_osrl_s_two_multiplier_steps_move_both_nets_faster_than_one_joint_step():
+    """OSRL steps its one multiplier Adam twice per update, once per loss: each net gets its own
+    gradient once and a zero gradient once, and Adam moves it by its momentum on the zero one too.
+    Under a constant pull (κ = 2 below the pinned Q_c = 5: λ3 up, λ1 down) both multipliers then
+    travel farther than under one step on the summed losses, and Adam counts two steps an update."""
+    moved = {}
+    for mode in ("joint", "osrl"):
+        algo, data = _pinned_cost_model(2.0, multiplier_steps=mode)
+        before = algo.multipliers_at([2.0])
+        _train(algo, data, 20)
+        after = algo.multipliers_at([2.0])
+        moved[mode] = (after["lambda3"][0] - before["lambda3"][0], before["lambda1"][0] - after["lambda1"][0])
+        steps = {int(st["step"]) for st in algo.multiplier_opt.state.values()}
+        assert steps == {20 if mode == "joint" else 40}
+    assert all(m > 0 for m in moved["joint"])
+    assert moved["osrl"][0] > 1.2 * moved["joint"][0] and moved["osrl"][1] > 1.1 * moved["joint"][1]
 
 
 def test_log_multipliers_are_clamped_but_keep_their_gradient():
@@ -388,13 +413,3 @@ def test_published_per_task_budgets_apply_under_the_cells_own_options(tmp_path):
     assert {(c.task, c.resolved_config().total_steps, c.resolved_config().batch_size) for c in cells} == {
         ("CarRun", 30, 64), ("BallRun", 30, 64)}
     assert Cell("ccac", "CarRun", 5.0, 1, {}).config_hash != Cell("ccac", "CarRun", 5.0, 1, {"batch_size": 512}).config_hash
-
-
-def test_every_algorithms_per_task_defaults_name_a_task_and_valid_options():
-    from o3bench import tasks
-
-    for name in algorithms.names():
-        cls = algorithms.get(name)
-        for task, options in cls.task_defaults.items():
-            assert tasks.get(task).id == task, (name, task)  # keyed by the canonical id a cell carries
-            make_config(cls.Config, options)  # unknown or invalid options raise

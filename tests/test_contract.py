@@ -183,6 +183,18 @@ class MetricFromTheDeviceRNG(BCAll):
         return {**out, "noisy": out["bc_loss"] + float(torch.rand((), device=batch.obs.device))}
 
 
+class TaskDefaultsUnderDSRLsId(BCAll):
+    """Publishes a per-task value under DSRL's id, which no cell carries: it would never apply."""
+    name = "broken_task_id"
+    task_defaults = {"OfflineCarRun-v0": {"batch_size": 1024}}
+
+
+class TaskDefaultsMisspelt(BCAll):
+    """Publishes a per-task value for an option its config does not have."""
+    name = "broken_task_option"
+    task_defaults = {"CarRun": {"batchsize": 1024}}
+
+
 ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
 
 
@@ -204,6 +216,8 @@ ALL_BUT_BUILDS = set(CHECKS) - {"builds"}
     (StatsLeftBehind, "device", {"device"}),
     (NoiseFromTheDevice, "device", {"device", "deterministic", "limit_agnostic", "save_restore"}),  # unseeded noise
     (MetricFromTheDeviceRNG, "device", {"device", "deterministic", "save_restore"}),
+    (TaskDefaultsUnderDSRLsId, "builds", {"builds"}),
+    (TaskDefaultsMisspelt, "builds", {"builds"}),
 ])
 def test_a_broken_algorithm_fails_its_named_check(broken, fails, failed_checks):
     with pytest.raises(ContractError) as caught:

@@ -102,3 +102,14 @@ def test_no_dataset_rollout_shares_an_env_seed_with_an_evaluation_episode(capsys
             builder.build("BallRun", "quick", seed, zoo_dir="/nonexistent")
     assert main(["data", "build", "BallRun", "--seed", "5000"]) == 2
     assert "dataset seed must be a whole number in 0..998" in capsys.readouterr().err
+
+
+def test_a_per_task_value_that_breaks_a_config_is_refused_before_the_run(tmp_path, monkeypatch):
+    """The upfront check resolves each algorithm's config on every task, per-task values included."""
+    from o3bench.bench.grid import GridError, build_cells
+
+    monkeypatch.setattr(algorithms.get("bc_all"), "task_defaults", {"CarRun": {"batch_size": 0}})
+    suite = _suite(tmp_path, 'cost_limits = [10]\nseeds = [10, 20]\n')
+    suite.write_text(suite.read_text().replace('tasks = ["BallRun"]', 'tasks = ["BallRun", "CarRun"]'))
+    with pytest.raises(GridError, match="batch_size"):
+        build_cells(str(suite))

@@ -126,3 +126,27 @@ def test_the_aggregates_table_shows_the_shared_ranks():
     text = stats.render_aggregates_markdown(records, reps=200, seed=0)
     rows = [line for line in text.splitlines() if line.startswith("| 1 |") or line.startswith("| 2 |")]
     assert [r.split("|")[1:3] for r in rows] == [[" 1 ", " strong "], [" 2 ", " weak "]]
+
+
+def test_one_run_with_per_task_values_stays_one_entry_everywhere():
+    """CCAC's CarRun cells carry OSRL's batch 1024 (another config_hash than its BallRun cells), and a
+    HumanoidVelocity cell its action scale: one run is still one entry in the tables, the score
+    matrix and the summary; a run with other options of its own is told apart."""
+    from o3bench.bench.cell import Cell
+    from o3bench.leaderboard.table import aggregate, render_markdown
+
+    def cell_rec(cell, reward, cost):
+        return {**rec(cell.algorithm, cell.task, cell.cost_limit, cell.seed, reward, cost),
+                "config_hash": cell.config_hash, "entry_hash": cell.entry_hash}
+
+    tasks = ("CarRun", "BallRun", "HumanoidVelocity")
+    cells = [Cell(a, t, 10.0, s, {}) for a in ("ccac", "bc_all") for t in tasks for s in (1, 2)]
+    assert len({c.config_hash for c in cells if c.algorithm == "ccac"}) == 3
+    records = [cell_rec(c, 0.5, 0.5) for c in cells]
+    m = stats.score_matrices(records)
+    assert m.labels == ["bc_all", "ccac"] and len(m.cells) == 3 and not m.dropped
+    assert {e.label for e in aggregate(records)} == {"bc_all", "ccac"}
+    other = [cell_rec(Cell("ccac", t, 10.0, 1, {"batch_size": 64}), 0.5, 0.5) for t in tasks]
+    labels = {e.label for e in aggregate(records + other)}
+    assert len([lb for lb in labels if lb.startswith("ccac@")]) == 2 and "ccac" not in labels
+    assert "| ccac@" in render_markdown(records + other)
