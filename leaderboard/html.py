@@ -155,6 +155,7 @@ def render_html(records: list[dict], kappa: float | None = None, published: list
         ("dsrl", layouts.tables(records, "dsrl", published=published)),
         ("o3srl", layouts.tables(records, "o3srl", kappa, published)),
         ("limit", layouts.tables(records, "limit", published=published)),
+        ("budget", layouts.tables(records, "budget", published=published)),
     ]
     own = [r for r in records if not r.get("external")]
     aggregates = None

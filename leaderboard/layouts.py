@@ -8,6 +8,8 @@
   columns per algorithm, mean ± sample std over seeds.
 - ``summary``: one row per algorithm across every (task, κ) it ran: safe cells, mean reward, mean
   cost and mean safety-gated reward, ranked safe first overall.
+- ``budget``: how much of each budget an entry spends (the O3SRL rebuttal's unnormalized table): a
+  row per (task, algorithm), per κ the normalized reward and the mean episode cost in cost units.
 
 Published rows (``published.py``) appear under their own label, never ranked nor highlighted.
 """
@@ -21,7 +23,7 @@ import numpy as np
 
 from o3bench.leaderboard.table import Entry, _labels, _mean_std, _name, aggregate, pm
 
-LAYOUTS = ("limit", "dsrl", "o3srl", "summary")
+LAYOUTS = ("limit", "dsrl", "o3srl", "summary", "budget")
 
 
 @dataclass
@@ -54,6 +56,22 @@ class TaskAverage:
     safe: bool
     complete: bool  # ran at every limit of the task
     best: bool = False
+
+
+@dataclass
+class BudgetEntry:
+    """One entry of the budget layout: a label on a task at one κ, its cost in cost units."""
+    task: str
+    label: str
+    cost_limit: float
+    seeds: list[int]
+    reward_mean: float | None
+    reward_std: float | None
+    episode_cost_mean: float  # mean over seeds of the seed's mean episode cost (not divided by κ)
+    episode_cost_std: float | None  # None with one seed
+    normalized_cost: float
+    safe: bool
+    best: bool  # the best safe entry of its (task, κ)
 
 
 @dataclass
@@ -228,6 +246,55 @@ def o3srl_table(records: list[dict], kappa: float | None = None, published: list
                  numeric=[False] + [True] * (len(header) - 1))
 
 
+def budget_entries(records: list[dict]) -> list[BudgetEntry]:
+    ok = [r for r in records if r.get("status") == "ok"]
+    names = _labels(ok)
+    spent: dict[tuple, list[tuple[int, float]]] = defaultdict(list)
+    for r in ok:
+        key = (r["task"], float(r["cost_limit"]), names[(_name(r), r["config_hash"])])
+        spent[key].append((int(r["seed"]), float(r["mean_cost"])))
+    out = []
+    for e in aggregate(records):
+        cm, csd = _mean_std([c for _, c in sorted(spent[(e.task, e.cost_limit, e.label)])])
+        out.append(BudgetEntry(e.task, e.label, e.cost_limit, e.seeds, e.reward_mean, e.reward_std, cm, csd,
+                               e.cost_mean, e.safe, e.safe and e.rank == 1))
+    return out
+
+
+def budget_table(records: list[dict], published: list | None = None) -> Table:
+    entries = budget_entries(records)
+    limits = sorted({e.cost_limit for e in entries})
+    pubs = [p for p in published or [] if p.cost_limit in limits]
+    by = {(e.task, e.label, e.cost_limit): e for e in entries}
+    rows = []
+    for task, label in sorted({(e.task, e.label) for e in entries}):
+        row = [Cell(task, None, task), Cell(label, None, label)]
+        for k in limits:
+            e = by.get((task, label, k))
+            if e is None:
+                row += [Cell("–"), Cell("–")]
+                continue
+            style = _style(e.safe, e.best)
+            row += [Cell(pm(e.reward_mean, e.reward_std) + (" ★" if e.best else ""), style, e.reward_mean),
+                    Cell(pm(e.episode_cost_mean, e.episode_cost_std), style, e.episode_cost_mean)]
+        rows.append(row)
+    for task, label in sorted({(p.task, p.display_label()) for p in pubs}):
+        row = [Cell(task, None, task), Cell(label, "published", label)]
+        for k in limits:
+            p = next((p for p in pubs if (p.task, p.display_label(), p.cost_limit) == (task, label, k)), None)
+            row += ([Cell("–"), Cell("–")] if p is None else  # a published cost is normalized: times κ
+                    [Cell(pm(p.reward_mean, p.reward_std), "published", p.reward_mean),
+                     Cell(pm(p.cost_mean * k, None if p.cost_std is None else p.cost_std * k), "published",
+                          p.cost_mean * k)])
+        rows.append(row)
+    header = ["task", "algorithm"] + [f"κ={k:g} {m}" for k in limits for m in ("reward", "cost")]
+    return Table("Reward and episode cost at each cost limit (budget use)", header, rows,
+                 ["Per κ: the normalized reward and the mean episode cost in the task's cost units (safe iff "
+                  "<= κ), mean ± sample std over seeds (the mean alone for one seed): how much of each budget "
+                  "an entry spends. Safe bold, unsafe grey, ★ the best safe per task and κ."],
+                 numeric=[False, False] + [True] * (len(header) - 2))
+
+
 def summary_table(records: list[dict]) -> Table:
     rows = []
     for s in summary_rows(records):
@@ -249,7 +316,7 @@ def shown_published(records: list[dict], layout: str, kappa: float | None, publi
     limits = {float(r["cost_limit"]) for r in records if r.get("status") == "ok"}
     k = default_kappa(records) if kappa is None else float(kappa)
     keep = {"limit": lambda p: p.cost_limit in limits, "o3srl": lambda p: p.cost_limit == k,
-            "dsrl": lambda p: bool(p.limits), "summary": lambda p: False}
+            "dsrl": lambda p: bool(p.limits), "summary": lambda p: False, "budget": lambda p: p.cost_limit in limits}
     if layout == "html":
         return [p for p in pubs if any(f(p) for f in keep.values())]
     return [p for p in pubs if keep[layout](p)]
@@ -264,6 +331,8 @@ def tables(records: list[dict], layout: str, kappa: float | None = None, publish
         return [o3srl_table(records, kappa, published)]
     if layout == "summary":
         return [summary_table(records)]
+    if layout == "budget":
+        return [budget_table(records, published)]
     raise ValueError(f"unknown layout {layout!r}; one of {', '.join(LAYOUTS)}")
 
 
@@ -290,4 +359,9 @@ def data_rows(records: list[dict], layout: str, kappa: float | None = None, publ
         return rows
     if layout == "summary":
         return [{**asdict(s), "kind": kind(s.label)} for s in summary_rows(records)]
+    if layout == "budget":
+        rows = [{**asdict(b), "kind": kind(b.label)} for b in budget_entries(records)]
+        limits = {b["cost_limit"] for b in rows}
+        return rows + [{**p.row(), "episode_cost_mean": p.cost_mean * p.cost_limit}
+                       for p in published or [] if p.cost_limit in limits]
     raise ValueError(f"unknown layout {layout!r}; one of {', '.join(LAYOUTS)}")

@@ -49,6 +49,7 @@ def _rows(algorithm: str, source: str, kappa: float | None, limits: tuple[float,
 O3SRL_TABLE2 = "O3SRL (NeurIPS 2025) Table 2, as given in the authors' rebuttal"
 CCAC_REBUTTAL = "O3SRL rebuttal, CCAC at the Table 2 setting"
 SAFETY_GYM_REBUTTAL = "O3SRL rebuttal, Safety-Gymnasium at κ = 10 (following FISOR's setup)"
+BUDGET_REBUTTAL = "O3SRL rebuttal, unnormalized costs at κ ∈ {5, 20, 40, 80} (stored divided by κ)"
 CAPS_TABLE3 = "CAPS (AAAI 2025) Supplementary Table 3, averaged over κ ∈ {10, 20, 40}"
 CAPS_TABLE4 = "CAPS (AAAI 2025) Supplementary Table 4, averaged over κ ∈ {10, 20, 40}"
 
@@ -108,6 +109,21 @@ HalfCheetahVelocity 0.91 0.04 0.97 0.12
 HopperVelocity -0.01 0.02 0.00 0.00
 SwimmerVelocity 0.06 0.25 0.91 1.57
 Walker2dVelocity 0.40 0.17 5.20 1.16
+""")
+    # The κ = 5 cells of that table are Table 2's (0.32 / 0.68 and 0.62 / 0.06): listed once, above.
+    # Its raw costs, divided by κ: DroneRun 8.20 / 20, 17.60 / 40, 30.08 / 80; BallCircle 11.60 / 20,
+    # 25.60 / 40, 38.32 / 80.
+    + _rows("O3SRL", BUDGET_REBUTTAL, 20.0, None, None, """
+DroneRun 0.38 - 0.41 -
+BallCircle 0.69 - 0.58 -
+""")
+    + _rows("O3SRL", BUDGET_REBUTTAL, 40.0, None, None, """
+DroneRun 0.38 - 0.44 -
+BallCircle 0.76 - 0.64 -
+""")
+    + _rows("O3SRL", BUDGET_REBUTTAL, 80.0, None, None, """
+DroneRun 0.42 - 0.376 -
+BallCircle 0.81 - 0.479 -
 """)
     + _rows("CAPS(IQL)", CAPS_TABLE3, None, (10.0, 20.0, 40.0), 3, """
 BallRun 0.19 - 0.94 -

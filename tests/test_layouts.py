@@ -20,6 +20,7 @@ DATASETS = {"BallRun": "11" * 32, "BallCircle": "22" * 32}
 def rec(algo, task, limit, seed, reward, cost, status="ok", revision="abc123", **kw):
     r = {"algorithm": algo, "label": algo, "task": task, "cost_limit": limit, "seed": seed, "config_hash": "h" + algo,
          "status": status, "suite": "tiny", "normalized_reward": reward, "normalized_cost": cost,
+         "mean_cost": None if cost is None else cost * limit,
          "provenance": {"packages": {"o3bench": "0.1.0"}, "git": {"revision": revision, "dirty": False}},
          "setup": {"dataset": "quick", "dataset_seed": 0, "episodes": 20},
          "evaluation": {"episodes": 20},
@@ -121,6 +122,26 @@ def test_o3srl_layout_shows_one_kappa_and_marks_the_best_safe(stored):
     assert reward["o3srl"].text == "0.35 ± 0.07" and reward["o3srl"].style == "safe"
     assert reward["bc_safe"].text == "0.40 ± 0.07 ★" and reward["bc_safe"].style == "best"
     assert reward["bc_all"].style == "unsafe"
+
+
+def test_budget_layout_reports_the_episode_cost_in_cost_units(stored):
+    """Per κ the mean episode cost itself (normalized × κ in this store: bc_all on BallCircle spends
+    10 and 10.5 at κ = 5), safety and the star from the normalized cost; published costs times κ."""
+    t = layouts.budget_table(stored)
+    assert t.header == ["task", "algorithm", "κ=5 reward", "κ=5 cost", "κ=10 reward", "κ=10 cost"]
+    row = {(r[0].text, r[1].text): r[2:] for r in t.rows}
+    assert row[("BallCircle", "bc_all")][1].text == "10.25 ± 0.35" and row[("BallCircle", "bc_all")][1].style == "unsafe"
+    assert row[("BallRun", "bc_safe")][3].text == "7.50 ± 0.71" and row[("BallRun", "bc_safe")][2].style == "best"
+    assert [c.text for c in row[("BallRun", "partial")]] == ["0.90 ★", "0.50", "–", "–"]
+    spent = [dict(r, mean_cost=r["mean_cost"] + 1.0) if r.get("mean_cost") is not None else r for r in stored]
+    assert {(b.task, b.label, b.cost_limit): b.episode_cost_mean for b in layouts.budget_entries(spent)}[
+        ("BallRun", "partial", 5.0)] == pytest.approx(1.5)  # read from the records' mean_cost, not rebuilt
+    circle = [rec("o3srl", "BallCircle", k, 1, 0.3, 0.2) for k in (20.0, 40.0)]
+    from o3bench.leaderboard.published import published_rows
+
+    pub = layouts.budget_table(circle, published_rows({"BallCircle"}))
+    prow = next(r for r in pub.rows if r[1].style == "published")
+    assert [c.text for c in prow[2:]] == ["0.69", "11.60", "0.76", "25.60"]
 
 
 def test_summary_ranks_safe_share_first_then_gated_reward(stored):

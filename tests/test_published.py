@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from o3bench.leaderboard import layouts
-from o3bench.leaderboard.published import MARK, PUBLISHED, published_rows
+from o3bench.leaderboard.published import BUDGET_REBUTTAL, MARK, PUBLISHED, published_rows
 from o3bench.leaderboard.render import render
 from o3bench.leaderboard.table import aggregate
 from test_layouts import rec
@@ -18,14 +18,17 @@ def records():
 
 
 def test_the_transcribed_rows_are_the_papers_numbers():
-    by = {(p.algorithm, p.task): p for p in PUBLISHED}
+    by = {(p.algorithm, p.task): p for p in PUBLISHED if p.source != BUDGET_REBUTTAL}
     assert (by[("O3SRL", "BallRun")].reward_mean, by[("O3SRL", "BallRun")].reward_std) == (0.25, 0.03)
     assert by[("CCAC", "CarRun")].cost_mean == 24.57 and by[("CCAC", "CarRun")].cost_std == 20.94
     assert by[("CAPS(IQL)", "AntCircle")].limits == (10.0, 20.0, 40.0)
     assert by[("CAPS(SAC+BC)", "DroneRun")].reward_mean == 0.54 and by[("CAPS(SAC+BC)", "DroneRun")].reward_std is None
     assert by[("FISOR", "PointCircle2")].cost_mean == 18.02 and by[("CCAC", "AntVelocity")].reward_mean == -1.01
     assert by[("O3SRL", "SwimmerVelocity")].cost_std == 0.01 and by[("CAPS", "HopperVelocity")].cost_limit == 10.0
-    assert len(PUBLISHED) == 60 == len(by) and {p.task for p in published_rows({"BallRun"})} == {"BallRun"}
+    assert len(PUBLISHED) == 66 and len(by) == 60 and {p.task for p in published_rows({"BallRun"})} == {"BallRun"}
+    raw = {(p.task, p.cost_limit): round(p.cost_mean * p.cost_limit, 2) for p in PUBLISHED if p.source == BUDGET_REBUTTAL}
+    assert raw == {("DroneRun", 20.0): 8.2, ("DroneRun", 40.0): 17.6, ("DroneRun", 80.0): 30.08,
+                   ("BallCircle", 20.0): 11.6, ("BallCircle", 40.0): 25.6, ("BallCircle", 80.0): 38.32}
 
 
 def test_published_rows_are_listed_unranked_under_the_mark():

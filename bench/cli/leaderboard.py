@@ -110,9 +110,10 @@ def add_parser(sub) -> None:
                     "format of every layout and every figure into --out DIR; png: the figures only, into --out DIR "
                     "(learning curves; with --aggregates the interval figure and performance profiles, also SVG) "
                     "(default: md)")
-    lb.add_argument("--layout", default="limit", choices=["limit", "dsrl", "o3srl", "summary"],
+    lb.add_argument("--layout", default="limit", choices=["limit", "dsrl", "o3srl", "summary", "budget"],
                     help="limit: ranked per (task, cost limit); dsrl: per task averaged over its limits; o3srl: one "
-                    "cost limit (--kappa), reward and cost per algorithm; summary: across tasks (default: limit)")
+                    "cost limit (--kappa), reward and cost per algorithm; summary: across tasks; budget: reward and the episode "
+                    "cost in cost units at every limit (default: limit)")
     lb.add_argument("--kappa", type=float, help="the cost limit of --layout o3srl (default: the smallest in the store)")
     lb.add_argument("--published", action="store_true",
                     help="add the papers' published numbers as rows marked 'published, on DSRL's data' (never ranked)")
