@@ -7,6 +7,7 @@ algorithm's data-dependent parts (state statistics, BC-Safe's filter), by the ce
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,10 @@ def load_trained(record: dict, checkpoint_dir: str | Path):
     cell = Cell(c["algorithm"], c["task"], c["cost_limit"], c["seed"], c["config"], c["episodes"], c["dataset"],
                 c["dataset_seed"], c.get("suite"), c["checkpoint_every"], c.get("variant"),
                 c.get("dataset_filters") or {}, precision=c.get("precision", "float32"))
+    if record.get("config_hash") not in (None, cell.config_hash):
+        warnings.warn(f"{cell.algorithm} on {cell.task}: the record was trained under config {record['config_hash']}, "
+                      f"which this o3bench resolves to {cell.config_hash} (its defaults changed since): the replay "
+                      "builds today's networks and loads the record's checkpoint into them", stacklevel=2)
     algo, _ = build_algorithm(cell, cell_dataset(cell))  # as the cell built it, on the same data
     # The file the record was evaluated from (records name it); older records: the cell's name for it.
     path = Path(checkpoint_dir) / ((record.get("checkpoint") or {}).get("file") or cell.checkpoint_name())

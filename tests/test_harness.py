@@ -367,3 +367,7 @@ def test_eval_replays_a_stored_cell_and_records_a_video(tmp_path, tiny_datasets,
     assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", "o3srl", "--video", str(gif)]) == 0
     assert gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
     assert main(["eval", "--store", str(store), "--task", "BallRun", "--algorithm", "bc_all"]) == 2
+    from o3bench.bench.replay import load_trained
+
+    with pytest.warns(UserWarning, match="trained under config 0000"):  # o3bench's defaults changed since
+        load_trained({**rec, "config_hash": "0" * 16}, store.parent / "checkpoints")
