@@ -7,12 +7,13 @@ algorithm's data-dependent parts (state statistics, BC-Safe's filter), by the ce
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from o3bench import tasks
+from o3bench import algorithms, tasks
 from o3bench.algorithms.base import BudgetState
 from o3bench.bench.cell import Cell, _load_checkpoint, build_algorithm, cell_dataset
 from o3bench.bench.evaluate import eval_seed
@@ -24,13 +25,21 @@ def load_trained(record: dict, checkpoint_dir: str | Path):
         raise ValueError(f"cell {record.get('label') or record['algorithm']}/{record['task']} did not finish: "
                          f"{record.get('failure')}")
     c = record["cell"]
-    cell = Cell(c["algorithm"], c["task"], c["cost_limit"], c["seed"], c["config"], c["episodes"], c["dataset"],
+    # The options the record trained with, all of them (its resolved config), so that a default
+    # changed since does not rebuild other networks; the cell's own overrides where the record's
+    # config names an option this o3bench no longer has.
+    options = c["config"]
+    stored = record.get("config")
+    if isinstance(stored, dict) and set(stored) <= {f.name for f in dataclasses.fields(algorithms.get(c["algorithm"]).Config)}:
+        options = stored
+    cell = Cell(c["algorithm"], c["task"], c["cost_limit"], c["seed"], options, c["episodes"], c["dataset"],
                 c["dataset_seed"], c.get("suite"), c["checkpoint_every"], c.get("variant"),
                 c.get("dataset_filters") or {}, precision=c.get("precision", "float32"))
     if record.get("config_hash") not in (None, cell.config_hash):
-        warnings.warn(f"{cell.algorithm} on {cell.task}: the record was trained under config {record['config_hash']}, "
-                      f"which this o3bench resolves to {cell.config_hash} (its defaults changed since): the replay "
-                      "builds today's networks and loads the record's checkpoint into them", stacklevel=2)
+        warnings.warn(f"{cell.algorithm} on {cell.task}: the record was trained under config {record['config_hash']}; "
+                      f"with its options this o3bench resolves {cell.config_hash} (an option added or removed since "
+                      "takes today's default): the replay loads the record's checkpoint into these networks",
+                      stacklevel=2)
     algo, _ = build_algorithm(cell, cell_dataset(cell))  # as the cell built it, on the same data
     # The file the record was evaluated from (records name it); older records: the cell's name for it.
     path = Path(checkpoint_dir) / ((record.get("checkpoint") or {}).get("file") or cell.checkpoint_name())

@@ -347,7 +347,7 @@ def test_a_file_in_exactly_dsrls_layout_loads_and_trains(tmp_path, tiny_datasets
     assert rec["dataset"]["attrs"] == {}
 
 
-def test_eval_replays_a_stored_cell_and_records_a_video(tmp_path, tiny_datasets, capsys):
+def test_eval_replays_a_stored_cell_and_records_a_video(tmp_path, tiny_datasets, capsys, monkeypatch):
     suite = _suite(tmp_path, tiny_datasets, seeds=[1], steps=30)
     store = tmp_path / "runs" / "o3bench.sqlite"
     assert main(["run", "--suite", str(suite), "--store", str(store), "--workers", "1"]) == 0
@@ -371,3 +371,17 @@ def test_eval_replays_a_stored_cell_and_records_a_video(tmp_path, tiny_datasets,
 
     with pytest.warns(UserWarning, match="trained under config 0000"):  # o3bench's defaults changed since
         load_trained({**rec, "config_hash": "0" * 16}, store.parent / "checkpoints")
+    # A default changed since the record trained (O3SRL's K, 5 -> 3 arms): the replay builds the
+    # record's own networks from its stored options, loads its checkpoint and says nothing.
+    import dataclasses
+    import warnings
+
+    from o3bench import algorithms
+
+    o3srl = algorithms.get("o3srl")
+    fewer = dataclasses.make_dataclass("FewerArms", [("num_arms", int, dataclasses.field(default=3))], bases=(o3srl.Config,))
+    monkeypatch.setattr(o3srl, "Config", fewer)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        algo, cell = load_trained(rec, store.parent / "checkpoints")
+    assert cell.resolved_config().num_arms == rec["config"]["num_arms"] == 5 and cell.config_hash == rec["config_hash"]
