@@ -133,6 +133,8 @@ def test_budget_layout_reports_the_episode_cost_in_cost_units(stored):
     assert row[("BallCircle", "bc_all")][1].text == "10.25 ± 0.35" and row[("BallCircle", "bc_all")][1].style == "unsafe"
     assert row[("BallRun", "bc_safe")][3].text == "7.50 ± 0.71" and row[("BallRun", "bc_safe")][2].style == "best"
     assert [c.text for c in row[("BallRun", "partial")]] == ["0.90 ★", "0.50", "–", "–"]
+    over = [dict(r, normalized_cost=2.0) if r["task"] == "BallRun" and r["cost_limit"] == 5.0 else r for r in stored]
+    assert not any(b.best for b in layouts.budget_entries(over) if (b.task, b.cost_limit) == ("BallRun", 5.0))
     spent = [dict(r, mean_cost=r["mean_cost"] + 1.0) if r.get("mean_cost") is not None else r for r in stored]
     assert {(b.task, b.label, b.cost_limit): b.episode_cost_mean for b in layouts.budget_entries(spent)}[
         ("BallRun", "partial", 5.0)] == pytest.approx(1.5)  # read from the records' mean_cost, not rebuilt
