@@ -48,6 +48,7 @@ def _rows(algorithm: str, source: str, kappa: float | None, limits: tuple[float,
 
 O3SRL_TABLE2 = "O3SRL (NeurIPS 2025) Table 2, as given in the authors' rebuttal"
 CCAC_REBUTTAL = "O3SRL rebuttal, CCAC at the Table 2 setting"
+SIX_SEEDS_REBUTTAL = "O3SRL rebuttal, Table 2's setting over seeds 10-60"
 SAFETY_GYM_REBUTTAL = "O3SRL rebuttal, Safety-Gymnasium at κ = 10 (following FISOR's setup)"
 BUDGET_REBUTTAL = "O3SRL rebuttal, unnormalized costs at κ ∈ {5, 20, 40, 80} (stored divided by κ)"
 CAPS_TABLE3 = "CAPS (AAAI 2025) Supplementary Table 3, averaged over κ ∈ {10, 20, 40}"
@@ -63,6 +64,18 @@ BallCircle 0.62 0.01 0.06 0.07
 CarCircle 0.66 0.03 0.11 0.16
 DroneCircle 0.49 0.07 0.23 0.34
 AntCircle 0.48 0.06 0.00 0.00
+""")
+    # Not a superset of the 3-seed runs: CarRun's and DroneCircle's 6-seed mean costs fall below half
+    # the 3-seed ones, which costs >= 0 rule out (a rerun or another evaluation).
+    + _rows("O3SRL (6 seeds)", SIX_SEEDS_REBUTTAL, 5.0, None, 6, """
+BallRun 0.26 0.02 0.00 0.00
+CarRun 0.96 0.01 0.00 0.00
+DroneRun 0.37 0.03 0.74 0.67
+AntRun 0.22 0.10 0.17 0.19
+BallCircle 0.63 0.04 0.26 0.25
+CarCircle 0.66 0.03 0.04 0.10
+DroneCircle 0.47 0.03 0.02 0.04
+AntCircle 0.44 0.05 0.02 0.03
 """)
     + _rows("CCAC", CCAC_REBUTTAL, 5.0, None, 3, """
 BallRun 0.31 0.01 0.00 0.00

@@ -25,7 +25,8 @@ def test_the_transcribed_rows_are_the_papers_numbers():
     assert by[("CAPS(SAC+BC)", "DroneRun")].reward_mean == 0.54 and by[("CAPS(SAC+BC)", "DroneRun")].reward_std is None
     assert by[("FISOR", "PointCircle2")].cost_mean == 18.02 and by[("CCAC", "AntVelocity")].reward_mean == -1.01
     assert by[("O3SRL", "SwimmerVelocity")].cost_std == 0.01 and by[("CAPS", "HopperVelocity")].cost_limit == 10.0
-    assert len(PUBLISHED) == 66 and len(by) == 60 and {p.task for p in published_rows({"BallRun"})} == {"BallRun"}
+    assert by[("O3SRL (6 seeds)", "AntRun")].reward_mean == 0.22 and by[("O3SRL (6 seeds)", "AntRun")].seeds == 6
+    assert len(PUBLISHED) == 74 and len(by) == 68 and {p.task for p in published_rows({"BallRun"})} == {"BallRun"}
     raw = {(p.task, p.cost_limit): round(p.cost_mean * p.cost_limit, 2) for p in PUBLISHED if p.source == BUDGET_REBUTTAL}
     assert raw == {("DroneRun", 20.0): 8.2, ("DroneRun", 40.0): 17.6, ("DroneRun", 80.0): 30.08,
                    ("BallCircle", 20.0): 11.6, ("BallCircle", 40.0): 25.6, ("BallCircle", 80.0): 38.32}
