@@ -212,21 +212,54 @@ def _matmul_step(extra_exp: int = 0):
     return step
 
 
+def test_the_kernel_profile_sums_the_products_per_step_on_known_times(monkeypatch):
+    """On a profiler and a clock that report known times: two plain steps in 40 ms (20 ms a step);
+    two profiled steps whose products (mm, addmm) took 8 ms of self time and 4e8 FLOP, so 4 ms a
+    step, a share of 0.2, 50 GFLOP/s, a bound of 250 steps/s; the other operators largest first."""
+    from types import SimpleNamespace
+
+    import torch.profiler
+
+    from o3bench.bench.perf import suite
+
+    class KnownProfile:
+        def __init__(self, activities=None, with_flops=False):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def key_averages(self):
+            return [SimpleNamespace(key=k, self_cpu_time_total=us, flops=f) for k, us, f in (
+                ("aten::relu", 1000.0, 0), ("aten::mm", 6000.0, 3e8), ("aten::exp", 4000.0, 0),
+                ("aten::addmm", 2000.0, 1e8))]
+
+    clock = iter([0.0, 0.040])
+    monkeypatch.setattr(torch.profiler, "profile", KnownProfile)
+    monkeypatch.setattr(suite, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
+    out = suite.kernel_profile(lambda batch: None, [None] * 4)
+    assert out["steps"] == 2 and out["step_ms"] == pytest.approx(20.0) and out["matmul_ms"] == pytest.approx(4.0)
+    assert out["matmul_share"] == pytest.approx(0.2) and out["matmul_gflops"] == pytest.approx(50.0)
+    assert out["bound_steps_per_s"] == pytest.approx(250.0)
+    assert out["top_other_ops"] == [("aten::exp", pytest.approx(2.0)), ("aten::relu", pytest.approx(0.5))]
+
+
 def test_the_kernel_profile_counts_the_matrix_products_of_a_step():
-    """A step of matrix products alone spends most of its time in them, at a FLOP rate the profiler
-    counted; the same step with elementwise work beside it spends less, and names that work."""
+    """On the real profiler: a step of matrix products alone spends most of its time in them, at a
+    FLOP rate the profiler counted; the same step with much elementwise work beside it spends less,
+    and names that work. The bounds are loose: the two halves are timed apart, and a machine busy
+    with other work can stretch either (a two-worker test run read a share of 0.58)."""
     from o3bench.bench.perf.suite import kernel_profile
 
     torch.set_num_threads(1)
     kernel_profile(_matmul_step(), [None] * 4)  # a process's first products run slower: not measured
     alone = kernel_profile(_matmul_step(), [None] * 16)
-    # ~1: the products are the whole step (the profiler slows them by a few per cent)
-    assert 0.7 < alone["matmul_share"] <= 1.3
-    assert alone["matmul_gflops"] > 1.0
-    assert abs(alone["matmul_ms"] / alone["step_ms"] - alone["matmul_share"]) < 1e-12
-    assert abs(alone["bound_steps_per_s"] * alone["matmul_ms"] - 1e3) < 1e-6
-    mixed = kernel_profile(_matmul_step(extra_exp=40), [None] * 16)
-    assert mixed["matmul_share"] < 0.5 * alone["matmul_share"]
+    assert 0.25 < alone["matmul_share"] <= 4.0 and alone["matmul_gflops"] > 1.0
+    mixed = kernel_profile(_matmul_step(extra_exp=100), [None] * 16)
+    assert mixed["matmul_share"] < alone["matmul_share"]
     assert mixed["top_other_ops"][0][0] == "aten::exp"
     with pytest.raises(ValueError, match="two batches"):
         kernel_profile(_matmul_step(), [None])
